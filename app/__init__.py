@@ -1,0 +1,3 @@
+"""swarmvo's service, CLI and tools around the solver core."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,161 @@
+"""The ``swarmvo`` command line (typer)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+app = typer.Typer(
+    help="swarmvo: collision-avoidance velocity selection for drone swarms.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+bench_app = typer.Typer(
+    help="Benchmarks; results go under benchmarks/results/.", no_args_is_help=True
+)
+app.add_typer(bench_app, name="bench")
+
+
+def _fail(message: str, code: int = 2) -> None:
+    typer.echo(f"swarmvo: {message}", err=True)
+    raise typer.Exit(code)
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="bind address (default 127.0.0.1)")] = None,
+    port: Annotated[int | None, typer.Option(help="port (default 8000)")] = None,
+) -> None:
+    """Run the HTTP service (POST /avoid, GET /solvers, GET /healthz)."""
+    import uvicorn
+
+    from .main import create_app
+    from .settings import Settings
+
+    overrides: dict[str, Any] = {}
+    if host is not None:
+        overrides["host"] = host
+    if port is not None:
+        overrides["port"] = port
+    try:
+        settings = Settings(**overrides)
+    except Exception as exc:
+        _fail(f"bad settings: {exc}")
+        return
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+
+
+def _documents(text: str) -> list[tuple[int, str]]:
+    """One JSON document (possibly spanning lines), or JSON Lines: (line number, text)."""
+    stripped = text.strip()
+    if not stripped:
+        return []
+    try:
+        json.loads(stripped)
+        return [(1, stripped)]
+    except json.JSONDecodeError:
+        pass
+    return [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
+
+
+@app.command()
+def avoid(
+    file: Annotated[
+        Path | None, typer.Argument(help="request JSON or JSON Lines; default stdin")
+    ] = None,
+) -> None:
+    """Answer /avoid requests: one object, or JSON Lines of them; one response per line.
+
+    A bad request prints {"error": ..., "line": N} in its place and the command exits 1.
+    """
+    from .avoid import BadRequest
+    from .avoid import avoid as decide
+
+    if file is None:
+        text = sys.stdin.read()
+    else:
+        try:
+            text = file.read_text()
+        except OSError as exc:
+            _fail(f"{file}: {exc.strerror or exc}")
+            return
+    docs = _documents(text)
+    if not docs:
+        _fail("no request on input")
+    errors = 0
+    for line_no, doc in docs:
+        try:
+            out: dict[str, Any] = decide(json.loads(doc))
+        except json.JSONDecodeError as exc:
+            out = {"error": f"line {line_no}: not JSON ({exc.msg})", "line": line_no}
+        except BadRequest as exc:
+            out = {"error": str(exc), "line": line_no}
+        if "error" in out:
+            errors += 1
+            typer.echo(f"swarmvo: line {line_no}: {out['error']}", err=True)
+        sys.stdout.write(json.dumps(out) + "\n")
+    sys.stdout.flush()
+    if errors:
+        raise typer.Exit(1)
+
+
+@app.command()
+def solvers(
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON instead of a table")] = False,
+) -> None:
+    """List the backends: available or why not, how the speed limit is enforced."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from solver.backends import registry
+
+    rows = registry.describe()
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    table = Table(title="swarmvo solvers")
+    for col in ("name", "available", "speed limit", "tolerance", "reason"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(
+            r["name"],
+            "yes" if r["available"] else "no",
+            r["speed_limit"],
+            "" if r["tolerance"] is None else f"{r['tolerance']:g}",
+            r["reason"],
+        )
+    Console().print(table)
+
+
+@bench_app.command("solvers")
+def bench_solvers(
+    out: Annotated[Path, typer.Option(help="directory for JSON and Markdown results")] = Path(
+        "benchmarks/results"
+    ),
+    problems: Annotated[int, typer.Option(min=5, max=100000, help="problems per case")] = 200,
+    repeat: Annotated[int, typer.Option(min=1, max=100, help="timed passes over the problems")] = 3,
+    only: Annotated[str | None, typer.Option(help="comma-separated backends to run")] = None,
+    seed: Annotated[int, typer.Option(help="problem generator seed")] = 1,
+) -> None:
+    """Every backend on the same generated problems (2D/3D; 1, 5, 10, 30 neighbours;
+    feasible and infeasible): median/p99 us per solve, agreement, ratio to the fastest."""
+    from .bench_solvers import run
+
+    names = [s.strip() for s in only.split(",")] if only else None
+    try:
+        run(out=out, problems=problems, repeat=repeat, only=names, seed=seed)
+    except ValueError as exc:
+        _fail(str(exc))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

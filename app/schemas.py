@@ -1,0 +1,194 @@
+"""HTTP/CLI schemas (pydantic v2) and their conversion to the solver's value types.
+
+Validation happens here, at the edge: finite numbers only, vectors of 2 or 3 numbers,
+one dimension per request, positive radii and speeds, bounded list sizes. Errors are
+reported as ``field.path: message`` strings.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from solver.types import Agent, Neighbor, Obstacle, Options, Selection
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Vec = Annotated[list[Finite], Field(min_length=2, max_length=3)]
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+#: Default cap on neighbours + obstacles of one request (the service's is a setting).
+MAX_NEIGHBORS = 1000
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class AgentIn(_Model):
+    position: Vec = Field(description="[m]", examples=[[0.0, 0.0]])
+    velocity: Vec | None = Field(None, description="current velocity [m/s]; default zero")
+    preferred_velocity: Vec = Field(description="[m/s]", examples=[[1.0, 0.0]])
+    radius: PosFloat = Field(description="[m]", examples=[0.5])
+    max_speed: PosFloat = Field(description="[m/s]", examples=[2.0])
+    priority: PosFloat = Field(1.0, description="higher takes less of the avoiding")
+
+
+class NeighborIn(_Model):
+    position: Vec = Field(description="[m]")
+    velocity: Vec | None = Field(None, description="[m/s]; default zero")
+    radius: PosFloat = Field(description="[m]")
+    cooperative: bool = True
+    priority: PosFloat = 1.0
+    responsibility: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] | None = Field(
+        None, description="agent's share of the avoiding for this pair; overrides the rest"
+    )
+
+
+class ObstacleIn(_Model):
+    position: Vec = Field(description="[m]")
+    radius: PosFloat = Field(description="[m]")
+
+
+class OptionsIn(_Model):
+    method: Literal["orca", "vo", "rvo", "report"] = "orca"
+    solver: str = Field("auto", max_length=64, description="see GET /solvers")
+    time_horizon: PosFloat = Field(5.0, description="[s]")
+    obstacle_time_horizon: PosFloat | None = Field(None, description="[s]; default time_horizon")
+    time_step: PosFloat = Field(0.1, description="[s]")
+    safety_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        0.0, description="[m]"
+    )
+    max_acceleration: PosFloat | None = Field(None, description="[m/s^2]")
+    max_vertical_speed: PosFloat | None = Field(None, description="[m/s] (3D)")
+    altitude_min: Finite | None = Field(None, description="[m] (3D)")
+    altitude_max: Finite | None = Field(None, description="[m] (3D)")
+    weights: Annotated[list[PosFloat], Field(min_length=2, max_length=3)] | None = None
+    fallback: Annotated[list[Literal["grid", "relaxed"]], Field(max_length=2)] = ["grid", "relaxed"]
+    grid_rings: Annotated[int, Field(ge=1, le=64)] = 12
+    grid_directions: Annotated[int, Field(ge=0, le=2048)] = 0
+    report_radius_factor: PosFloat = 1.5
+    report_extension: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 3.0
+    report_grid_step: Annotated[float, Field(ge=0.01, le=100, allow_inf_nan=False)] = 0.5
+
+
+class AvoidRequest(_Model):
+    agent: AgentIn
+    neighbors: list[NeighborIn] = Field(default_factory=list)
+    obstacles: list[ObstacleIn] = Field(default_factory=list)
+    options: OptionsIn = Field(default_factory=OptionsIn)
+
+    @model_validator(mode="after")
+    def _one_dimension(self) -> AvoidRequest:
+        d = len(self.agent.position)
+        checks: list[tuple[str, list[float] | None]] = [
+            ("agent.velocity", self.agent.velocity),
+            ("agent.preferred_velocity", self.agent.preferred_velocity),
+        ]
+        for i, nb in enumerate(self.neighbors):
+            checks += [
+                (f"neighbors.{i}.position", nb.position),
+                (f"neighbors.{i}.velocity", nb.velocity),
+            ]
+        for i, ob in enumerate(self.obstacles):
+            checks.append((f"obstacles.{i}.position", ob.position))
+        if self.options.weights is not None:
+            checks.append(("options.weights", self.options.weights))
+        for name, vec in checks:
+            if vec is not None and len(vec) != d:
+                raise ValueError(f"{name}: has {len(vec)} components but agent.position has {d}")
+        return self
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "agent": {
+                        "position": [0.0, 0.0],
+                        "velocity": [1.0, 0.0],
+                        "preferred_velocity": [1.0, 0.0],
+                        "radius": 0.5,
+                        "max_speed": 2.0,
+                    },
+                    "neighbors": [{"position": [5.0, 0.0], "velocity": [-1.0, 0.0], "radius": 0.5}],
+                    "options": {"method": "orca", "time_horizon": 5.0},
+                }
+            ]
+        },
+    )
+
+
+class AvoidResponse(BaseModel):
+    velocity: list[float] = Field(description="selected velocity [m/s]")
+    status: Literal["optimal", "grid", "relaxed", "stop"]
+    solver: str
+    method: str
+    solve_time_us: float
+    n_constraints: int
+    active: list[str]
+    min_time_to_collision: float | None = Field(description="[s]; null when none")
+    diagnostics: dict[str, Any]
+
+
+def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Obstacle], Options]:
+    """Solver value types from a validated request (may raise ValueError naming a field)."""
+    a = req.agent
+    d = len(a.position)
+    zero = [0.0] * d
+    agent = Agent(
+        position=tuple(a.position),
+        velocity=tuple(a.velocity or zero),
+        preferred_velocity=tuple(a.preferred_velocity),
+        radius=a.radius,
+        max_speed=a.max_speed,
+        priority=a.priority,
+    )
+    neighbors = [
+        Neighbor(
+            position=tuple(nb.position),
+            velocity=tuple(nb.velocity or zero),
+            radius=nb.radius,
+            cooperative=nb.cooperative,
+            priority=nb.priority,
+            responsibility=nb.responsibility,
+        )
+        for nb in req.neighbors
+    ]
+    obstacles = [Obstacle(position=tuple(ob.position), radius=ob.radius) for ob in req.obstacles]
+    o = req.options
+    options = Options(
+        method=o.method,
+        solver=o.solver,
+        time_horizon=o.time_horizon,
+        obstacle_time_horizon=o.obstacle_time_horizon,
+        time_step=o.time_step,
+        safety_margin=o.safety_margin,
+        max_acceleration=o.max_acceleration,
+        max_vertical_speed=o.max_vertical_speed,
+        altitude_min=o.altitude_min,
+        altitude_max=o.altitude_max,
+        weights=tuple(o.weights) if o.weights else None,
+        fallback=tuple(o.fallback),
+        grid_rings=o.grid_rings,
+        grid_directions=o.grid_directions,
+        report_radius_factor=o.report_radius_factor,
+        report_extension=o.report_extension,
+        report_grid_step=o.report_grid_step,
+    )
+    return agent, neighbors, obstacles, options
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """``field.path: message; ...`` from a pydantic error."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body",))
+        msg = err.get("msg", "invalid")
+        msg = msg.removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if loc and not msg.startswith(loc) else msg)
+    return "; ".join(parts)
+
+
+def response_of(sel: Selection) -> dict[str, Any]:
+    return sel.to_dict()

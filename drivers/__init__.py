@@ -1,0 +1,1 @@
+"""Drone-side code: the gateway process and vehicle/sensor drivers."""

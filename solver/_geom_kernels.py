@@ -1,0 +1,260 @@
+"""Compiled pair geometry: ORCA's ``u`` and normal, half-space rows, exact VO tests.
+
+The one implementation of the truncated-VO geometry; :mod:`solver.geometry` exposes it
+vectorised over numpy arrays, :mod:`solver.constraints` fills constraint rows with it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import njit
+
+_TINY = 1e-12
+METHOD_ORCA = 0
+METHOD_VO = 1
+METHOD_RVO = 2
+
+
+@njit
+def _cb2(px, py, xx, xy, R, inv_tau, inv_dt, tbx, tby):
+    """2D closest boundary point: (u, n) of the truncated VO, see geometry.closest_boundary."""
+    dsq = px * px + py * py
+    rsq = R * R
+    if dsq > rsq:
+        # No collision.
+        wx = xx - inv_tau * px
+        wy = xy - inv_tau * py
+        wl2 = wx * wx + wy * wy
+        dot1 = wx * px + wy * py
+        if dot1 < 0.0 and dot1 * dot1 > rsq * wl2:
+            # Project on the cut-off circle.
+            wl = math.sqrt(wl2)
+            nx = wx / wl
+            ny = wy / wl
+            s = R * inv_tau - wl
+            return s * nx, s * ny, nx, ny
+        # Project on the legs; exactly head-on (det = 0) takes the right leg.
+        leg = math.sqrt(dsq - rsq)
+        if px * wy - py * wx > 0.0:
+            dx = (px * leg - py * R) / dsq
+            dy = (px * R + py * leg) / dsq
+        else:
+            dx = -(px * leg + py * R) / dsq
+            dy = -(-px * R + py * leg) / dsq
+        dp = xx * dx + xy * dy
+        return dp * dx - xx, dp * dy - xy, -dy, dx
+    # Collision: project on the cut-off circle of the time step.
+    wx = xx - inv_dt * px
+    wy = xy - inv_dt * py
+    wl = math.sqrt(wx * wx + wy * wy)
+    if wl > _TINY:
+        nx = wx / wl
+        ny = wy / wl
+    elif dsq > _TINY:
+        # No preferred direction: straight away from the neighbour.
+        d = math.sqrt(dsq)
+        nx = -px / d
+        ny = -py / d
+    else:
+        # Coincident centres and velocities: the caller's tie-break.
+        nx = tbx
+        ny = tby
+    s = R * inv_dt - wl
+    return s * nx, s * ny, nx, ny
+
+
+@njit
+def _right3(px, py, pz):
+    """Unit vector to the right of heading p: p x z_up, or p x x_axis when p is vertical."""
+    rx = py
+    ry = -px
+    rz = 0.0
+    nr = math.sqrt(rx * rx + ry * ry)
+    if nr <= 1e-9 * max(math.sqrt(px * px + py * py + pz * pz), 1.0):
+        rx = 0.0
+        ry = pz
+        rz = -py
+        nr = math.sqrt(ry * ry + rz * rz)
+    return rx / nr, ry / nr, rz / nr
+
+
+@njit
+def _cb3(px, py, pz, xx, xy, xz, R, inv_tau, inv_dt, tbx, tby, tbz):
+    """3D closest boundary point: (u, n) of the truncated VO."""
+    dsq = px * px + py * py + pz * pz
+    rsq = R * R
+    if dsq > rsq:
+        wx = xx - inv_tau * px
+        wy = xy - inv_tau * py
+        wz = xz - inv_tau * pz
+        wl2 = wx * wx + wy * wy + wz * wz
+        dot1 = wx * px + wy * py + wz * pz
+        if dot1 < 0.0 and dot1 * dot1 > rsq * wl2:
+            # Project on the cut-off sphere.
+            wl = math.sqrt(wl2)
+            nx = wx / wl
+            ny = wy / wl
+            nz = wz / wl
+            s = R * inv_tau - wl
+            return s * nx, s * ny, s * nz, nx, ny, nz
+        # Project on the cone.
+        b = px * xx + py * xy + pz * xz
+        cx = py * xz - pz * xy
+        cy = pz * xx - px * xz
+        cz = px * xy - py * xx
+        c = xx * xx + xy * xy + xz * xz - (cx * cx + cy * cy + cz * cz) / (dsq - rsq)
+        t = (b + math.sqrt(max(b * b - dsq * c, 0.0))) / dsq
+        wwx = xx - t * px
+        wwy = xy - t * py
+        wwz = xz - t * pz
+        wwl = math.sqrt(wwx * wwx + wwy * wwy + wwz * wwz)
+        xl = math.sqrt(xx * xx + xy * xy + xz * xz)
+        if wwl > 1e-9 * max(xl, 1.0):
+            nx = wwx / wwl
+            ny = wwy / wwl
+            nz = wwz / wwl
+            s = R * t - wwl
+            return s * nx, s * ny, s * nz, nx, ny, nz
+        # x on the cone's axis (exact head-on): every generator is as close. RVO2-3D
+        # divides by zero here; take the generator on the agent's right.
+        d = math.sqrt(dsq)
+        hx = px / d
+        hy = py / d
+        hz = pz / d
+        ex, ey, ez = _right3(px, py, pz)
+        st = R / d
+        ct = math.sqrt(max(1.0 - st * st, 0.0))
+        gx = ct * hx + st * ex
+        gy = ct * hy + st * ey
+        gz = ct * hz + st * ez
+        dp = xx * gx + xy * gy + xz * gz
+        return (dp * gx - xx, dp * gy - xy, dp * gz - xz,
+                -st * hx + ct * ex, -st * hy + ct * ey, -st * hz + ct * ez)  # fmt: skip
+    wx = xx - inv_dt * px
+    wy = xy - inv_dt * py
+    wz = xz - inv_dt * pz
+    wl = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if wl > _TINY:
+        nx = wx / wl
+        ny = wy / wl
+        nz = wz / wl
+    elif dsq > _TINY:
+        d = math.sqrt(dsq)
+        nx = -px / d
+        ny = -py / d
+        nz = -pz / d
+    else:
+        nx = tbx
+        ny = tby
+        nz = tbz
+    s = R * inv_dt - wl
+    return s * nx, s * ny, s * nz, nx, ny, nz
+
+
+@njit
+def closest_boundary_flat(P, X, R, INV_TAU, INV_DT, TB, U, NRM):
+    """Loop of _cb2/_cb3 over m pairs: P, X, TB (m, d); R, INV_* (m,); writes U, NRM."""
+    m, d = P.shape
+    for i in range(m):
+        if d == 2:
+            ux, uy, nx, ny = _cb2(P[i, 0], P[i, 1], X[i, 0], X[i, 1], R[i], INV_TAU[i],
+                                  INV_DT[i], TB[i, 0], TB[i, 1])  # fmt: skip
+            U[i, 0] = ux
+            U[i, 1] = uy
+            NRM[i, 0] = nx
+            NRM[i, 1] = ny
+        else:
+            ux, uy, uz, nx, ny, nz = _cb3(P[i, 0], P[i, 1], P[i, 2], X[i, 0], X[i, 1], X[i, 2],
+                                          R[i], INV_TAU[i], INV_DT[i], TB[i, 0], TB[i, 1],
+                                          TB[i, 2])  # fmt: skip
+            U[i, 0] = ux
+            U[i, 1] = uy
+            U[i, 2] = uz
+            NRM[i, 0] = nx
+            NRM[i, 1] = ny
+            NRM[i, 2] = nz
+
+
+@njit
+def pair_rows(method, P, VA, VPREF, VB, R, ALPHA, VALID, tau, dt, TB, out_N, out_b, row0):
+    """Fill rows row0 .. row0+J of (n, K) constraint arrays with the pairs' half-spaces.
+
+    P, VB, TB (n, J, d): relative positions, other velocities, tie-breaks; VA, VPREF (n, d);
+    R, ALPHA (n, J): combined radii and the agent's responsibility; VALID (n, J).
+    ORCA linearises at the current velocity and moves by ALPHA * u; VO at the preferred
+    velocity by u; RVO at the preferred velocity by ALPHA * u, in the space where
+    (v - vA) / ALPHA + vA - vB is the relative velocity.
+    """
+    n, J, d = P.shape
+    inv_tau = 1.0 / tau
+    inv_dt = 1.0 / dt
+    x = np.empty(3)
+    ref = np.empty(3)
+    u = np.empty(3)
+    nv = np.empty(3)
+    for i in range(n):
+        for j in range(J):
+            r = row0 + j
+            if not VALID[i, j]:
+                for a in range(d):
+                    out_N[i, r, a] = 0.0
+                out_b[i, r] = -1.0
+                continue
+            al = 1.0 if method == METHOD_VO else ALPHA[i, j]
+            for a in range(d):
+                if method == METHOD_ORCA:
+                    x[a] = VA[i, a] - VB[i, j, a]
+                    ref[a] = VA[i, a]
+                elif method == METHOD_VO:
+                    x[a] = VPREF[i, a] - VB[i, j, a]
+                    ref[a] = VPREF[i, a]
+                else:
+                    x[a] = (VPREF[i, a] - VA[i, a]) / al + VA[i, a] - VB[i, j, a]
+                    ref[a] = VPREF[i, a]
+            if d == 2:
+                u[0], u[1], nv[0], nv[1] = _cb2(P[i, j, 0], P[i, j, 1], x[0], x[1], R[i, j],
+                                                inv_tau, inv_dt, TB[i, j, 0], TB[i, j, 1])  # fmt: skip
+            else:
+                u[0], u[1], u[2], nv[0], nv[1], nv[2] = _cb3(
+                    P[i, j, 0], P[i, j, 1], P[i, j, 2], x[0], x[1], x[2], R[i, j], inv_tau,
+                    inv_dt, TB[i, j, 0], TB[i, j, 1], TB[i, j, 2])  # fmt: skip
+            off = 0.0
+            for a in range(d):
+                out_N[i, r, a] = nv[a]
+                off += nv[a] * (ref[a] + al * u[a])
+            out_b[i, r] = off
+
+
+@njit
+def vo_hits_flat(P, X, R, TAU, OUT):
+    """OUT[i] = relative velocity X[i] enters pair i's truncated VO (exact test)."""
+    m, d = P.shape
+    for i in range(m):
+        pp = 0.0
+        pw = 0.0
+        ww = 0.0
+        for a in range(d):
+            pp += P[i, a] * P[i, a]
+            pw += P[i, a] * X[i, a]
+            ww += X[i, a] * X[i, a]
+        OUT[i] = vo_hit(pp, pw, ww, R[i] * R[i], TAU[i])
+
+
+@njit
+def vo_hit(pp, pw, ww, r2, tau):
+    """Whether relative velocity x enters a truncated VO, from pp = |p|^2, pw = p.x,
+    ww = |x|^2, the squared combined radius r2 and the horizon tau (exact, not linearised).
+
+    The gap over time is p - x t; the closest approach within [0, tau] decides. A pair
+    that already overlaps must separate: only velocities that increase the distance are
+    outside.
+    """
+    if pp < r2:
+        return pw >= 0.0
+    if pw <= 0.0:
+        return False
+    t = min(pw / ww, tau)
+    return pp - 2.0 * t * pw + t * t * ww < r2

@@ -1,0 +1,691 @@
+"""Compiled kernels: the exact tiny-QP solver, the least-violation relaxation and the grid search.
+
+Everything here is written for numba's nopython mode (scalars and tuples, arrays passed
+in, no Python objects) and works unchanged as plain Python when numba is missing.
+
+Problem solved for one agent (dimension d = 2 or 3)::
+
+    minimise   sum_i w_i (v_i - c_i)^2                       (c: preferred velocity)
+    subject to N[j] . v >= b[j]          j < k               (unit normals N[j])
+               |v - C[s]| <= R[s]        s < m, m in {1, 2}  (speed ball, acceleration ball)
+
+It is solved exactly by the incremental method of RVO2 / RVO2-3D (Seidel-style: when the
+running optimum violates constraint j the new optimum lies on j's boundary, so the
+problem drops one dimension), generalised to per-axis weights (a trust-region step
+instead of a radial projection) and to the intersection of two balls.
+
+Row layout of one agent's constraints: ``[limits | obstacles | agents]``. Rows below
+``nhard`` (limits and static obstacles) are hard; the rest (agents) are soft. A padding
+row is ``N = 0, b = -1``: always satisfied and skipped everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._geom_kernels import vo_hit
+from ._jit import njit
+
+EPS = 1e-10  # feasibility tolerance of a half-space [m/s]
+EPS_PAR = 1e-12  # squared sine under which two directions count as parallel
+STATUS_OPTIMAL = 0
+STATUS_GRID = 1
+STATUS_RELAXED = 2
+STATUS_STOP = 3
+FAIL_REGION = -1  # the speed/acceleration balls do not intersect
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+@njit
+def _secular(l0, l1, l2, g0, g1, g2, r):
+    """lambda >= 0 with sum_i (l_i g_i / (l_i + lambda))^2 = r^2, given |g| > r.
+
+    Newton on 1/|x(lambda)| - 1/r, which is concave and increasing, so the iterates
+    climb monotonically to the root (More and Sorensen's trust-region step).
+    """
+    lam = 0.0
+    for _ in range(100):
+        a0 = l0 * g0 / (l0 + lam)
+        a1 = l1 * g1 / (l1 + lam)
+        a2 = l2 * g2 / (l2 + lam)
+        s2 = a0 * a0 + a1 * a1 + a2 * a2
+        s = math.sqrt(s2)
+        if abs(s - r) <= 1e-14 * r:
+            break
+        dphi = (a0 * a0 / (l0 + lam) + a1 * a1 / (l1 + lam) + a2 * a2 / (l2 + lam)) / (s2 * s)
+        step = (1.0 / r - 1.0 / s) / dphi
+        if not step > 0.0:
+            break
+        lam += step
+    return lam
+
+
+@njit
+def _eig2(a, b, d):
+    """Eigen-pairs of the symmetric [[a, b], [b, d]]: (l1 >= l2, e1); e2 = perp(e1)."""
+    half_tr = 0.5 * (a + d)
+    half_df = 0.5 * (a - d)
+    disc = math.sqrt(half_df * half_df + b * b)
+    if disc <= 1e-300:
+        return half_tr, half_tr, 1.0, 0.0
+    if half_df >= 0.0:
+        ex = half_df + disc
+        ey = b
+    else:
+        ex = b
+        ey = disc - half_df
+    nrm = math.hypot(ex, ey)
+    return half_tr + disc, half_tr - disc, ex / nrm, ey / nrm
+
+
+@njit
+def _is_iso2(q00, q01, q11):
+    s = q00 + q11
+    return abs(q01) <= 1e-12 * s and abs(q00 - q11) <= 1e-12 * s
+
+
+@njit
+def _proj_disc(q00, q01, q11, tx, ty, cx, cy, r):
+    """argmin (x - t)^T Q (x - t) over the disc |x - c| <= r (2D, Q SPD)."""
+    gx = tx - cx
+    gy = ty - cy
+    g2 = gx * gx + gy * gy
+    if g2 <= r * r:
+        return tx, ty
+    if _is_iso2(q00, q01, q11):
+        s = r / math.sqrt(g2)
+        return cx + s * gx, cy + s * gy
+    l1, l2, ex, ey = _eig2(q00, q01, q11)
+    h1 = ex * gx + ey * gy
+    h2 = -ey * gx + ex * gy
+    lam = _secular(l1, l2, 1.0, h1, h2, 0.0, r)
+    a1 = l1 * h1 / (l1 + lam)
+    a2 = l2 * h2 / (l2 + lam)
+    return cx + a1 * ex - a2 * ey, cy + a1 * ey + a2 * ex
+
+
+@njit
+def _f2(q00, q01, q11, tx, ty, x, y):
+    dx = x - tx
+    dy = y - ty
+    return q00 * dx * dx + 2.0 * q01 * dx * dy + q11 * dy * dy
+
+
+@njit
+def _in_disc(x, y, cx, cy, r):
+    dx = x - cx
+    dy = y - cy
+    return dx * dx + dy * dy <= r * r * (1.0 + 1e-12) + 1e-18
+
+
+@njit
+def _circle_points(c0x, c0y, r0, c1x, c1y, r1):
+    """Intersection points of two circles; n = 0 when they do not cross."""
+    dx = c1x - c0x
+    dy = c1y - c0y
+    d = math.hypot(dx, dy)
+    if d <= 0.0 or d > r0 + r1 or d < abs(r0 - r1):
+        return 0, 0.0, 0.0, 0.0, 0.0
+    a = (r0 * r0 - r1 * r1 + d * d) / (2.0 * d)
+    h = math.sqrt(max(r0 * r0 - a * a, 0.0))
+    mx = c0x + a * dx / d
+    my = c0y + a * dy / d
+    return 2, mx - h * dy / d, my + h * dx / d, mx + h * dy / d, my - h * dx / d
+
+
+@njit
+def _region2(C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
+    """Optimum over the disc(s) alone: closest point (mode 0) or furthest along d (mode 1)."""
+    c0x = C[0, 0]
+    c0y = C[0, 1]
+    r0 = R[0]
+    if mode == 0:
+        px, py = _proj_disc(q00, q01, q11, tx, ty, c0x, c0y, r0)
+        if m == 1:
+            return True, px, py
+        c1x = C[1, 0]
+        c1y = C[1, 1]
+        r1 = R[1]
+        if _in_disc(px, py, c1x, c1y, r1):
+            return True, px, py
+        px, py = _proj_disc(q00, q01, q11, tx, ty, c1x, c1y, r1)
+        if _in_disc(px, py, c0x, c0y, r0):
+            return True, px, py
+        n, ax, ay, bx, by = _circle_points(c0x, c0y, r0, c1x, c1y, r1)
+        if n == 0:
+            return False, c0x, c0y
+        if _f2(q00, q01, q11, tx, ty, ax, ay) <= _f2(q00, q01, q11, tx, ty, bx, by):
+            return True, ax, ay
+        return True, bx, by
+    nd = math.hypot(dx, dy)
+    ux = dx / nd if nd > 0.0 else 0.0
+    uy = dy / nd if nd > 0.0 else 0.0
+    px = c0x + r0 * ux
+    py = c0y + r0 * uy
+    if m == 1:
+        return True, px, py
+    c1x = C[1, 0]
+    c1y = C[1, 1]
+    r1 = R[1]
+    if _in_disc(px, py, c1x, c1y, r1):
+        return True, px, py
+    px = c1x + r1 * ux
+    py = c1y + r1 * uy
+    if _in_disc(px, py, c0x, c0y, r0):
+        return True, px, py
+    n, ax, ay, bx, by = _circle_points(c0x, c0y, r0, c1x, c1y, r1)
+    if n == 0:
+        return False, c0x, c0y
+    if ax * ux + ay * uy >= bx * ux + by * uy:
+        return True, ax, ay
+    return True, bx, by
+
+
+@njit
+def _lp1(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy, px, py, ux, uy):
+    """Optimum on the line p + s u (u unit) under rows j < k and the disc(s)."""
+    s_lo = -np.inf
+    s_hi = np.inf
+    for j in range(m):
+        ox = px - C[j, 0]
+        oy = py - C[j, 1]
+        dot = ux * ox + uy * oy
+        disc = dot * dot + R[j] * R[j] - (ox * ox + oy * oy)
+        if disc < 0.0:
+            # The disc misses the line entirely.
+            return False, px, py
+        sq = math.sqrt(disc)
+        s_lo = max(s_lo, -dot - sq)
+        s_hi = min(s_hi, -dot + sq)
+    if s_lo > s_hi:
+        return False, px, py
+    for j in range(k):
+        den = N[j, 0] * ux + N[j, 1] * uy
+        num = b[j] - (N[j, 0] * px + N[j, 1] * py)
+        if abs(den) <= 1e-12:
+            # Row j is (almost) parallel to the line: it keeps all of it or none.
+            if num > EPS:
+                return False, px, py
+            continue
+        s = num / den
+        if den > 0.0:
+            s_lo = max(s_lo, s)
+        else:
+            s_hi = min(s_hi, s)
+        if s_lo > s_hi + EPS:
+            return False, px, py
+    if s_lo > s_hi:
+        s_lo = s_hi = 0.5 * (s_lo + s_hi)
+    if mode == 1:
+        s = s_hi if dx * ux + dy * uy > 0.0 else s_lo
+    else:
+        # Minimum of the quadratic along the line, clipped to the interval.
+        qux = q00 * ux + q01 * uy
+        quy = q01 * ux + q11 * uy
+        s = (qux * (tx - px) + quy * (ty - py)) / (qux * ux + quy * uy)
+        s = min(max(s, s_lo), s_hi)
+    return True, px + s * ux, py + s * uy
+
+
+@njit
+def _solve2(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
+    """2D incremental solve. Returns (fail, x, y): fail == k when all k rows hold,
+    the first row that cannot be met otherwise (x, y then optimal for rows < fail),
+    FAIL_REGION when the discs do not intersect."""
+    ok, x, y = _region2(C, R, m, q00, q01, q11, tx, ty, mode, dx, dy)
+    if not ok:
+        return FAIL_REGION, x, y
+    for i in range(k):
+        nx = N[i, 0]
+        ny = N[i, 1]
+        if nx * x + ny * y < b[i] - EPS:
+            # Optimum violates row i: the new optimum lies on its boundary line.
+            ok, x2, y2 = _lp1(N, b, i, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy,
+                              b[i] * nx, b[i] * ny, -ny, nx)  # fmt: skip
+            if not ok:
+                return i, x, y
+            x = x2
+            y = y2
+    return k, x, y
+
+
+@njit
+def _perp_basis(nx, ny, nz):
+    """Two unit vectors completing the unit n to an orthonormal basis."""
+    if abs(nx) <= abs(ny) and abs(nx) <= abs(nz):
+        ax, ay, az = 0.0, -nz, ny
+    elif abs(ny) <= abs(nz):
+        ax, ay, az = -nz, 0.0, nx
+    else:
+        ax, ay, az = -ny, nx, 0.0
+    na = math.sqrt(ax * ax + ay * ay + az * az)
+    ax /= na
+    ay /= na
+    az /= na
+    return ax, ay, az, ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+
+
+@njit
+def _proj_ball(w0, w1, w2, tx, ty, tz, cx, cy, cz, r):
+    """argmin sum w_i (x_i - t_i)^2 over the ball |x - c| <= r (3D, diagonal weights)."""
+    g0 = tx - cx
+    g1 = ty - cy
+    g2 = tz - cz
+    gg = g0 * g0 + g1 * g1 + g2 * g2
+    if gg <= r * r:
+        return tx, ty, tz
+    if w0 == w1 and w1 == w2:
+        s = r / math.sqrt(gg)
+        return cx + s * g0, cy + s * g1, cz + s * g2
+    lam = _secular(w0, w1, w2, g0, g1, g2, r)
+    return (cx + w0 * g0 / (w0 + lam), cy + w1 * g1 / (w1 + lam), cz + w2 * g2 / (w2 + lam))
+
+
+@njit
+def _in_ball(x, y, z, C, R, s):
+    dx = x - C[s, 0]
+    dy = y - C[s, 1]
+    dz = z - C[s, 2]
+    return dx * dx + dy * dy + dz * dz <= R[s] * R[s] * (1.0 + 1e-12) + 1e-18
+
+
+@njit
+def _f3(w0, w1, w2, tx, ty, tz, x, y, z):
+    return w0 * (x - tx) ** 2 + w1 * (y - ty) ** 2 + w2 * (z - tz) ** 2
+
+
+@njit
+def _region3(C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz):
+    """Optimum over the ball(s) alone, in 3D."""
+    if mode == 0:
+        x, y, z = _proj_ball(w0, w1, w2, tx, ty, tz, C[0, 0], C[0, 1], C[0, 2], R[0])
+        if m == 1 or _in_ball(x, y, z, C, R, 1):
+            return True, x, y, z
+        x, y, z = _proj_ball(w0, w1, w2, tx, ty, tz, C[1, 0], C[1, 1], C[1, 2], R[1])
+        if _in_ball(x, y, z, C, R, 0):
+            return True, x, y, z
+    else:
+        nd = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if nd > 0.0:
+            dx /= nd
+            dy /= nd
+            dz /= nd
+        x = C[0, 0] + R[0] * dx
+        y = C[0, 1] + R[0] * dy
+        z = C[0, 2] + R[0] * dz
+        if m == 1 or _in_ball(x, y, z, C, R, 1):
+            return True, x, y, z
+        x = C[1, 0] + R[1] * dx
+        y = C[1, 1] + R[1] * dy
+        z = C[1, 2] + R[1] * dz
+        if _in_ball(x, y, z, C, R, 0):
+            return True, x, y, z
+    # Both spheres are active: the optimum lies on their circle of intersection.
+    ax = C[1, 0] - C[0, 0]
+    ay = C[1, 1] - C[0, 1]
+    az = C[1, 2] - C[0, 2]
+    d = math.sqrt(ax * ax + ay * ay + az * az)
+    r0 = R[0]
+    r1 = R[1]
+    if d <= 0.0 or d > r0 + r1 or d < abs(r0 - r1):
+        return False, C[0, 0], C[0, 1], C[0, 2]
+    ax /= d
+    ay /= d
+    az /= d
+    a = (r0 * r0 - r1 * r1 + d * d) / (2.0 * d)
+    rho = math.sqrt(max(r0 * r0 - a * a, 0.0))
+    ccx = C[0, 0] + a * ax
+    ccy = C[0, 1] + a * ay
+    ccz = C[0, 2] + a * az
+    e1x, e1y, e1z, e2x, e2y, e2z = _perp_basis(ax, ay, az)
+    if mode == 1:
+        qx, qy, qz = dx, dy, dz
+    elif w0 == w1 and w1 == w2:
+        qx, qy, qz = tx - ccx, ty - ccy, tz - ccz
+    else:
+        # Weighted distance on a circle: sample, then golden-section refine.
+        best_t = 0.0
+        best_f = np.inf
+        n_samp = 64
+        for i in range(n_samp):
+            t = 2.0 * math.pi * i / n_samp
+            ct = math.cos(t)
+            st = math.sin(t)
+            f = _f3(w0, w1, w2, tx, ty, tz, ccx + rho * (ct * e1x + st * e2x),
+                    ccy + rho * (ct * e1y + st * e2y), ccz + rho * (ct * e1z + st * e2z))  # fmt: skip
+            if f < best_f:
+                best_f = f
+                best_t = t
+        lo = best_t - 2.0 * math.pi / n_samp
+        hi = best_t + 2.0 * math.pi / n_samp
+        gr = 0.5 * (math.sqrt(5.0) - 1.0)
+        for _ in range(60):
+            t1 = hi - gr * (hi - lo)
+            t2 = lo + gr * (hi - lo)
+            f1 = _f3(w0, w1, w2, tx, ty, tz, ccx + rho * (math.cos(t1) * e1x + math.sin(t1) * e2x),
+                     ccy + rho * (math.cos(t1) * e1y + math.sin(t1) * e2y),
+                     ccz + rho * (math.cos(t1) * e1z + math.sin(t1) * e2z))  # fmt: skip
+            f2 = _f3(w0, w1, w2, tx, ty, tz, ccx + rho * (math.cos(t2) * e1x + math.sin(t2) * e2x),
+                     ccy + rho * (math.cos(t2) * e1y + math.sin(t2) * e2y),
+                     ccz + rho * (math.cos(t2) * e1z + math.sin(t2) * e2z))  # fmt: skip
+            if f1 < f2:
+                hi = t2
+            else:
+                lo = t1
+        t = 0.5 * (lo + hi)
+        qx = math.cos(t) * e1x + math.sin(t) * e2x
+        qy = math.cos(t) * e1y + math.sin(t) * e2y
+        qz = math.cos(t) * e1z + math.sin(t) * e2z
+    # Closest (or furthest-along) point of the circle: project q onto its plane.
+    dq = qx * ax + qy * ay + qz * az
+    qx -= dq * ax
+    qy -= dq * ay
+    qz -= dq * az
+    nq = math.sqrt(qx * qx + qy * qy + qz * qz)
+    if nq <= 1e-15:
+        qx, qy, qz, nq = e1x, e1y, e1z, 1.0
+    return True, ccx + rho * qx / nq, ccy + rho * qy / nq, ccz + rho * qz / nq
+
+
+@njit
+def _solve3(N, b, k, C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz, Nt, bt, Ct, Rt):
+    """3D incremental solve; same return convention as :func:`_solve2`."""
+    ok, x, y, z = _region3(C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz)
+    if not ok:
+        return FAIL_REGION, x, y, z
+    iso = w0 == w1 and w1 == w2
+    for i in range(k):
+        nx = N[i, 0]
+        ny = N[i, 1]
+        nz = N[i, 2]
+        if nx * x + ny * y + nz * z >= b[i] - EPS:
+            continue
+        # Optimum violates plane i: solve the 2D problem on it, in a basis (e1, e2).
+        p0x = b[i] * nx
+        p0y = b[i] * ny
+        p0z = b[i] * nz
+        e1x, e1y, e1z, e2x, e2y, e2z = _perp_basis(nx, ny, nz)
+        for j in range(i):
+            a1 = N[j, 0] * e1x + N[j, 1] * e1y + N[j, 2] * e1z
+            a2 = N[j, 0] * e2x + N[j, 1] * e2y + N[j, 2] * e2z
+            rhs = b[j] - (N[j, 0] * p0x + N[j, 1] * p0y + N[j, 2] * p0z)
+            nn2 = a1 * a1 + a2 * a2
+            if nn2 <= EPS_PAR:
+                # Plane j is parallel to plane i: it keeps all of plane i or none.
+                if rhs > EPS:
+                    return i, x, y, z
+                Nt[j, 0] = 0.0
+                Nt[j, 1] = 0.0
+                bt[j] = -1.0
+            else:
+                nn = math.sqrt(nn2)
+                Nt[j, 0] = a1 / nn
+                Nt[j, 1] = a2 / nn
+                bt[j] = rhs / nn
+        for s in range(m):
+            h = nx * C[s, 0] + ny * C[s, 1] + nz * C[s, 2] - b[i]
+            rho2 = R[s] * R[s] - h * h
+            if rho2 < 0.0:
+                # A ball misses plane i.
+                return i, x, y, z
+            ox = C[s, 0] - p0x
+            oy = C[s, 1] - p0y
+            oz = C[s, 2] - p0z
+            Ct[s, 0] = ox * e1x + oy * e1y + oz * e1z
+            Ct[s, 1] = ox * e2x + oy * e2y + oz * e2z
+            Rt[s] = math.sqrt(rho2)
+        ox = tx - p0x
+        oy = ty - p0y
+        oz = tz - p0z
+        if iso:
+            q00 = w0
+            q01 = 0.0
+            q11 = w0
+            ttx = ox * e1x + oy * e1y + oz * e1z
+            tty = ox * e2x + oy * e2y + oz * e2z
+        else:
+            # Restrict the weighted objective to the plane: Q = B^T W B, t = Q^-1 B^T W o.
+            q00 = w0 * e1x * e1x + w1 * e1y * e1y + w2 * e1z * e1z
+            q01 = w0 * e1x * e2x + w1 * e1y * e2y + w2 * e1z * e2z
+            q11 = w0 * e2x * e2x + w1 * e2y * e2y + w2 * e2z * e2z
+            g1 = w0 * e1x * ox + w1 * e1y * oy + w2 * e1z * oz
+            g2 = w0 * e2x * ox + w1 * e2y * oy + w2 * e2z * oz
+            det = q00 * q11 - q01 * q01
+            ttx = (q11 * g1 - q01 * g2) / det
+            tty = (q00 * g2 - q01 * g1) / det
+        ddx = dx * e1x + dy * e1y + dz * e1z
+        ddy = dx * e2x + dy * e2y + dz * e2z
+        f2, sx, sy = _solve2(Nt, bt, i, Ct, Rt, m, q00, q01, q11, ttx, tty, mode, ddx, ddy)
+        if f2 != i:
+            return i, x, y, z
+        x = p0x + sx * e1x + sy * e2x
+        y = p0y + sx * e1y + sy * e2y
+        z = p0z + sx * e1z + sy * e2z
+    return k, x, y, z
+
+
+@njit
+def _solve(dim, N, b, k, C, R, m, W, T, mode, D, Nt, bt, Ct, Rt):
+    """Dimension dispatch; returns (fail, x, y, z) with z = 0 in 2D."""
+    if dim == 2:
+        f, x, y = _solve2(N, b, k, C, R, m, W[0], 0.0, W[1], T[0], T[1], mode, D[0], D[1])
+        return f, x, y, 0.0
+    return _solve3(N, b, k, C, R, m, W[0], W[1], W[2], T[0], T[1], T[2], mode,
+                   D[0], D[1], D[2], Nt, bt, Ct, Rt)  # fmt: skip
+
+
+@njit
+def _is_null(N, j, dim):
+    for a in range(dim):
+        if N[j, a] != 0.0:
+            return False
+    return True
+
+
+@njit
+def _relax(dim, N, b, k, nhard, begin, C, R, m, v, PN, Pb, Nt, bt, Ct, Rt, ones, dvec):
+    """Least-violation answer (RVO2's linearProgram3 / RVO2-3D's linearProgram4).
+
+    Minimises the largest violation of the soft rows while keeping rows < nhard; v holds
+    the partial optimum on entry and the answer on exit.
+    """
+    dist = 0.0
+    for i in range(begin, k):
+        viol = b[i]
+        for a in range(dim):
+            viol -= N[i, a] * v[a]
+        if viol <= dist:
+            continue
+        cnt = 0
+        for j in range(nhard):
+            for a in range(dim):
+                PN[cnt, a] = N[j, a]
+            Pb[cnt] = b[j]
+            cnt += 1
+        for j in range(nhard, i):
+            if _is_null(N, j, dim):
+                continue
+            # Where row j is violated no more than row i: (n_j - n_i) . v >= b_j - b_i.
+            nn = 0.0
+            for a in range(dim):
+                nn += (N[j, a] - N[i, a]) ** 2
+            nn = math.sqrt(nn)
+            if nn <= 1e-9:
+                # Rows i and j point the same way: j adds nothing.
+                continue
+            for a in range(dim):
+                PN[cnt, a] = (N[j, a] - N[i, a]) / nn
+            Pb[cnt] = (b[j] - b[i]) / nn
+            cnt += 1
+        for a in range(dim):
+            dvec[a] = N[i, a]
+        f, x, y, z = _solve(dim, PN, Pb, cnt, C, R, m, ones, ones, 1, dvec, Nt, bt, Ct, Rt)
+        if f == cnt:
+            v[0] = x
+            v[1] = y
+            if dim == 3:
+                v[2] = z
+        # else: only floating-point error can make this fail; keep the current answer.
+        dist = b[i]
+        for a in range(dim):
+            dist -= N[i, a] * v[a]
+
+
+@njit
+def _vo_hit(dim, v, P, V, RR, TAU, j):
+    """True when velocity v enters neighbour j's truncated VO (exact, non-linearised)."""
+    pp = 0.0
+    pw = 0.0
+    ww = 0.0
+    for a in range(dim):
+        w = v[a] - V[j, a]
+        pp += P[j, a] * P[j, a]
+        pw += P[j, a] * w
+        ww += w * w
+    return vo_hit(pp, pw, ww, RR[j] * RR[j], TAU[j])
+
+
+@njit
+def _grid(dim, N, b, nlim, P, V, RR, TAU, J, C, R, m, W, T, G, v, cand):
+    """Nearest (weighted) candidate to T outside every truncated VO; True if one exists.
+
+    Candidates: the unit-ball grid G scaled into each ball, plus the projection of T
+    onto the balls. Limit rows < nlim are tested exactly; obstacles and agents by
+    their exact truncated VOs (P/V/RR/TAU), not by their half-spaces.
+    """
+    best = np.inf
+    found = False
+    ng = G.shape[0]
+    for s in range(m + 1):
+        for g in range(ng if s < m else 1):
+            if s < m:
+                for a in range(dim):
+                    cand[a] = C[s, a] + R[s] * G[g, a]
+            else:
+                ok, x, y, z = _region_point(dim, C, R, m, W, T)
+                if not ok:
+                    continue
+                cand[0] = x
+                cand[1] = y
+                if dim == 3:
+                    cand[2] = z
+            f = 0.0
+            for a in range(dim):
+                f += W[a] * (cand[a] - T[a]) ** 2
+            if f >= best:
+                continue
+            inside = True
+            for t in range(m):
+                d2 = 0.0
+                for a in range(dim):
+                    d2 += (cand[a] - C[t, a]) ** 2
+                if d2 > R[t] * R[t] * (1.0 + 1e-12) + 1e-18:
+                    inside = False
+                    break
+            if not inside:
+                continue
+            for r in range(nlim):
+                lhs = 0.0
+                for a in range(dim):
+                    lhs += N[r, a] * cand[a]
+                if lhs < b[r] - EPS:
+                    inside = False
+                    break
+            if not inside:
+                continue
+            for j in range(J):
+                if RR[j] > 0.0 and _vo_hit(dim, cand, P, V, RR, TAU, j):
+                    inside = False
+                    break
+            if inside:
+                best = f
+                found = True
+                for a in range(dim):
+                    v[a] = cand[a]
+    return found
+
+
+@njit
+def _region_point(dim, C, R, m, W, T):
+    if dim == 2:
+        ok, x, y = _region2(C, R, m, W[0], 0.0, W[1], T[0], T[1], 0, 0.0, 0.0)
+        return ok, x, y, 0.0
+    return _region3(C, R, m, W[0], W[1], W[2], T[0], T[1], T[2], 0, 0.0, 0.0, 0.0)
+
+
+@njit
+def solve_one(dim, N, b, k, C, R, m, W, T):
+    """One QP solve without fallbacks: (first failing row, or k when feasible; x, y, z)."""
+    K = N.shape[0]
+    return _solve(dim, N, b, k, C, R, m, W, T, 0, W, np.empty((K, 2)), np.empty(K),
+                  np.empty((2, 2)), np.empty(2))  # fmt: skip
+
+
+@njit
+def solve_batch(dim, N, b, kcount, nlim, nhard, C, R, mball, W, T, P, V, RR, TAU, jcount,
+                G, force_grid, use_grid, use_relax, out_v, out_status, out_fail):  # fmt: skip
+    """Whole-swarm selection in one call: QP, then grid, then relaxation, then stop.
+
+    Shapes: N (n, K, d), b (n, K), kcount/nlim/nhard (n,), C (n, 2, d), R (n, 2),
+    mball (n,), W/T (n, d), P/V (n, J, d), RR/TAU (n, J), jcount (n,), G (g, d).
+    Writes out_v (n, d), out_status (n,), out_fail (n,): the first row the QP could not
+    meet (kcount when feasible, FAIL_REGION when the balls do not meet). With force_grid
+    the grid search runs first (the ``grid`` backend).
+    """
+    n = N.shape[0]
+    K = N.shape[1]
+    PN = np.empty((K, dim))
+    Pb = np.empty(K)
+    Nt = np.empty((K, 2))
+    bt = np.empty(K)
+    Ct = np.empty((2, 2))
+    Rt = np.empty(2)
+    ones = np.ones(dim)
+    zeros = np.zeros(dim)
+    dvec = np.empty(dim)
+    cand = np.empty(dim)
+    v = np.empty(dim)
+    for i in range(n):
+        k = kcount[i]
+        if force_grid and _grid(dim, N[i], b[i], nlim[i], P[i], V[i], RR[i], TAU[i], jcount[i],
+                                C[i], R[i], mball[i], W[i], T[i], G, v, cand):  # fmt: skip
+            out_fail[i] = k
+            out_status[i] = STATUS_GRID
+            for a in range(dim):
+                out_v[i, a] = v[a]
+            continue
+        f, x, y, z = _solve(dim, N[i], b[i], k, C[i], R[i], mball[i], W[i], T[i], 0, dvec,
+                            Nt, bt, Ct, Rt)  # fmt: skip
+        v[0] = x
+        v[1] = y
+        if dim == 3:
+            v[2] = z
+        out_fail[i] = f
+        status = STATUS_OPTIMAL
+        if f != k:
+            status = STATUS_STOP
+            if f != FAIL_REGION:
+                if use_grid and _grid(dim, N[i], b[i], nlim[i], P[i], V[i], RR[i], TAU[i],
+                                      jcount[i], C[i], R[i], mball[i], W[i], T[i], G, v, cand):  # fmt: skip
+                    status = STATUS_GRID
+                elif use_relax and f >= nhard[i]:
+                    _relax(dim, N[i], b[i], k, nhard[i], f, C[i], R[i], mball[i], v, PN, Pb,
+                           Nt, bt, Ct, Rt, ones, dvec)  # fmt: skip
+                    status = STATUS_RELAXED
+            if status == STATUS_STOP:
+                # Nothing safe: brake as hard as the limits allow (towards zero velocity).
+                ok, x, y, z = _region_point(dim, C[i], R[i], mball[i], ones, zeros)
+                if not ok:
+                    # The balls do not meet: brake within the acceleration ball alone.
+                    ok, x, y, z = _region_point(dim, C[i][1:], R[i][1:], 1, ones, zeros)
+                v[0] = x
+                v[1] = y
+                if dim == 3:
+                    v[2] = z
+        out_status[i] = status
+        for a in range(dim):
+            out_v[i, a] = v[a]

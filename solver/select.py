@@ -1,0 +1,417 @@
+"""Velocity selection: one agent (:func:`select_velocity`) or a whole swarm
+(:func:`select_velocities`, vectorised: one compiled call for all agents).
+
+The fallback chain, for every answer:
+
+1. the QP/SOCP on the constraint set -> ``optimal``;
+2. infeasible -> grid search of candidate velocities within the limits, exact test
+   against every truncated VO, nearest to the preferred velocity -> ``grid``;
+3. no candidate -> least violation of the agent constraints with obstacles and limits
+   kept hard (RVO2's linearProgram3) -> ``relaxed``;
+4. hard constraints cannot be met -> brake towards hover within the limits -> ``stop``.
+
+A backend that fails (an exception, a non-finite or constraint-violating answer) is
+logged and replaced by the built-in solver for that answer; infeasibility is never an
+exception.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import _kernels as K
+from .backends import registry
+from .backends.base import Backend
+from .constraints import (
+    ConstraintBatch,
+    ConstraintSet,
+    build_batch,
+    build_constraints,
+    unit_ball_grid,
+)
+from .geometry import time_to_collision
+from .neighbors import find_neighbors
+from .types import STATUS_BY_CODE, Agent, Neighbor, Obstacle, Options, Selection, Status
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+#: Tolerance within which a constraint counts as active at the answer [m/s].
+ACTIVE_TOL = 1e-6
+
+
+def run_chain(
+    batch: ConstraintBatch, options: Options, *, force_grid: bool = False
+) -> tuple[Array, NDArray[np.int64], NDArray[np.int64]]:
+    """The compiled chain for every agent of ``batch``: (velocities, status codes, fail rows)."""
+    n, d = batch.n, batch.dim
+    out_v = np.empty((n, d))
+    out_status = np.empty(n, dtype=np.int64)
+    out_fail = np.empty(n, dtype=np.int64)
+    G = unit_ball_grid(d, options.grid_rings, options.grid_directions)
+    K.solve_batch(
+        d, batch.normals, batch.offsets, batch.count, batch.n_limits, batch.n_hard,
+        batch.ball_centers, batch.ball_radii, batch.n_balls, batch.weights, batch.preferred,
+        batch.vo_pos, batch.vo_vel, batch.vo_radius, batch.vo_tau, batch.vo_count, G,
+        force_grid, "grid" in options.fallback, "relaxed" in options.fallback,
+        out_v, out_status, out_fail,
+    )  # fmt: skip
+    return out_v, out_status, out_fail
+
+
+def verify(cs: ConstraintSet, v: Array | None, tol: float) -> str | None:
+    """None if ``v`` meets every row and ball within ``tol`` [m/s], else what it breaks."""
+    if v is None or v.shape != (cs.dim,) or not np.all(np.isfinite(v)):
+        return "no finite answer"
+    viol = cs.violations(v)
+    worst = int(np.argmax(viol)) if viol.size else -1
+    if worst >= 0 and viol[worst] > tol:
+        return f"violates {cs.labels[worst]} by {viol[worst]:.3g} m/s"
+    if np.linalg.norm(v) > cs.speed_radius + tol:
+        return f"exceeds the speed limit by {np.linalg.norm(v) - cs.speed_radius:.3g} m/s"
+    if cs.accel_center is not None and cs.accel_radius is not None:
+        excess = np.linalg.norm(v - np.asarray(cs.accel_center)) - cs.accel_radius
+        if excess > tol:
+            return f"exceeds the acceleration limit by {excess:.3g} m/s"
+    return None
+
+
+def _active(cs: ConstraintSet, v: Array) -> tuple[str, ...]:
+    act = cs.active_rows & (np.abs(cs.violations(v)) <= ACTIVE_TOL)
+    labels = [cs.labels[i] for i in np.flatnonzero(act)]
+    if abs(np.linalg.norm(v) - cs.speed_radius) <= ACTIVE_TOL:
+        labels.append("speed")
+    if (
+        cs.accel_center is not None
+        and cs.accel_radius is not None
+        and abs(np.linalg.norm(v - np.asarray(cs.accel_center)) - cs.accel_radius) <= ACTIVE_TOL
+    ):
+        labels.append("acceleration")
+    return tuple(labels)
+
+
+def min_time_to_collision(
+    agent: Agent, v: Array, neighbors: Sequence[Neighbor], obstacles: Sequence[Obstacle]
+) -> float | None:
+    """Earliest collision at velocity v if the others keep theirs [s]; None if none."""
+    if not neighbors and not obstacles:
+        return None
+    pos = np.asarray(agent.position)
+    ps = [np.asarray(nb.position) - pos for nb in neighbors] + [
+        np.asarray(ob.position) - pos for ob in obstacles
+    ]
+    xs = [v - np.asarray(nb.velocity) for nb in neighbors] + [v for _ in obstacles]
+    rs = [agent.radius + nb.radius for nb in neighbors] + [
+        agent.radius + ob.radius for ob in obstacles
+    ]
+    t = float(np.min(time_to_collision(np.array(ps), np.array(xs), np.array(rs))))
+    return None if math.isinf(t) else t
+
+
+def select_velocity(
+    agent: Agent,
+    neighbors: Sequence[Neighbor] = (),
+    obstacles: Sequence[Obstacle] = (),
+    options: Options | None = None,
+) -> Selection:
+    """A safe velocity for one agent.
+
+    Args:
+        agent: the agent (its dimension fixes the problem's).
+        neighbors: other agents, in the order their constraints are added (matters only
+            for the relaxed answer; RVO2 orders them nearest first).
+        obstacles: static circles/spheres (hard constraints).
+        options: method, solver, horizons and limits.
+
+    Returns:
+        The :class:`Selection`; infeasible situations give status grid/relaxed/stop.
+
+    Raises:
+        ValueError: bad input, with the field named.
+    """
+    t0 = time.perf_counter()
+    opts = options or Options()
+    registry.check_name(opts.solver)
+    if opts.weights is not None and len(opts.weights) != agent.dim:
+        raise ValueError(
+            f"options.weights: has {len(opts.weights)} components, agent is {agent.dim}D"
+        )
+    if opts.method == "report":
+        from .report import select_report
+
+        return select_report(agent, neighbors, obstacles, opts, t0)
+
+    cs = build_constraints(agent, neighbors, obstacles, opts)
+    diag: dict[str, Any] = {}
+    backend: Backend | None = registry.resolve(opts.solver)
+    solver_name = "grid" if backend is None else backend.name
+    v: Array | None = None
+    status = Status.OPTIMAL
+    fail = int(cs.batch.count[0])
+    if backend is not None and backend.name != "exact":
+        try:
+            res = backend.solve(cs)
+        except Exception as exc:  # a backend bug must not reach the caller
+            log.exception("backend %s raised", backend.name)
+            res = type("R", (), {"status": "error", "velocity": None, "message": repr(exc)})()
+        if res.status == "optimal":
+            problem = verify(cs, res.velocity, max(10 * backend.tolerance, 1e-6))
+            if problem is None:
+                v = res.velocity
+            else:
+                log.warning("backend %s gave a bad answer (%s); using exact", backend.name, problem)
+                diag["backend_error"] = f"{backend.name}: {problem}"
+        elif res.status == "error":
+            log.warning("backend %s failed: %s; using exact", backend.name, res.message)
+            diag["backend_error"] = f"{backend.name}: {res.message}"
+        else:
+            diag["backend_infeasible"] = f"{backend.name}: {res.message}"
+    if v is None:
+        vs, codes, fails = run_chain(cs.batch, opts, force_grid=backend is None)
+        v = vs[0]
+        status = STATUS_BY_CODE[int(codes[0])]
+        fail = int(fails[0])
+        if backend is not None and backend.name != "exact" and status == Status.OPTIMAL:
+            # The backend failed or found its polytope form infeasible; exact did not.
+            solver_name = "exact"
+    if fail == K.FAIL_REGION:
+        diag["infeasible"] = "speed and acceleration balls do not meet"
+    elif fail < int(cs.batch.count[0]) and status != Status.OPTIMAL:
+        diag["first_infeasible"] = cs.labels[fail]
+    if bool(cs.batch.speed_raised[0]):
+        diag["speed_limit_unreachable"] = (
+            "current speed exceeds max_speed + max_acceleration * time_step; braking at the limit"
+        )
+    elapsed_us = (time.perf_counter() - t0) * 1e6
+    return Selection(
+        velocity=tuple(float(x) for x in v),
+        status=status,
+        solver=solver_name,
+        method=opts.method,
+        solve_time_us=elapsed_us,
+        n_constraints=cs.n_constraints,
+        active=_active(cs, v),
+        min_time_to_collision=min_time_to_collision(agent, v, neighbors, obstacles),
+        diagnostics=diag,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class SwarmSelection:
+    """Answers for a whole swarm (struct of arrays)."""
+
+    velocities: Array
+    status: NDArray[np.int64]
+    fail_row: NDArray[np.int64]
+    neighbors: NDArray[np.int64]
+    neighbor_us: float
+    build_us: float
+    solve_us: float
+
+    @property
+    def status_names(self) -> list[str]:
+        return [STATUS_BY_CODE[int(c)].value for c in self.status]
+
+    def status_counts(self) -> dict[str, int]:
+        counts = np.bincount(self.status, minlength=len(STATUS_BY_CODE))
+        return {s.value: int(c) for s, c in zip(STATUS_BY_CODE, counts, strict=True)}
+
+
+def _as_array(x: Any, shape: tuple[int, ...], name: str) -> Array:
+    a = np.asarray(x, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: must be finite")
+    return a
+
+
+def select_velocities(
+    positions: Any,
+    velocities: Any,
+    preferred: Any,
+    radii: Any,
+    max_speeds: Any,
+    *,
+    priorities: Any = None,
+    cooperative: Any = None,
+    obstacles: Any = None,
+    obstacle_radii: Any = None,
+    options: Options | None = None,
+    neighbors: NDArray[np.int64] | None = None,
+) -> SwarmSelection:
+    """Safe velocities for a whole swarm in one vectorised pass.
+
+    Args:
+        positions, velocities, preferred: (n, d) arrays [m], [m/s].
+        radii, max_speeds: (n,) [m], [m/s]; priorities (n,) optional (default 1).
+        cooperative: (n,) bools; others take all of the avoiding of a non-cooperative one.
+        obstacles, obstacle_radii: (O, d) and (O,) static circles/spheres.
+        options: as for :func:`select_velocity`; ``neighbor_distance`` and
+            ``max_neighbors`` drive the kd-tree search.
+        neighbors: precomputed (n, J) neighbour indices (-1 pads), else searched here.
+    """
+    opts = options or Options()
+    registry.check_name(opts.solver)
+    P = np.asarray(positions, dtype=float)
+    if P.ndim != 2 or P.shape[1] not in (2, 3):
+        raise ValueError(f"positions: expected shape (n, 2) or (n, 3), got {P.shape}")
+    n, d = P.shape
+    P = _as_array(P, (n, d), "positions")
+    V = _as_array(velocities, (n, d), "velocities")
+    VP = _as_array(preferred, (n, d), "preferred")
+    Rr = _as_array(radii, (n,), "radii")
+    S = _as_array(max_speeds, (n,), "max_speeds")
+    if np.any(Rr <= 0):
+        raise ValueError("radii: must be positive")
+    if np.any(S <= 0):
+        raise ValueError("max_speeds: must be positive")
+    prio = np.ones(n) if priorities is None else _as_array(priorities, (n,), "priorities")
+    if np.any(prio <= 0):
+        raise ValueError("priorities: must be positive")
+    coop = np.ones(n, dtype=bool) if cooperative is None else np.asarray(cooperative, dtype=bool)
+    if coop.shape != (n,):
+        raise ValueError(f"cooperative: expected shape ({n},), got {coop.shape}")
+    if opts.weights is not None and len(opts.weights) != d:
+        raise ValueError(f"options.weights: has {len(opts.weights)} components, problem is {d}D")
+    if obstacles is None or len(obstacles) == 0:
+        OP = np.zeros((0, d))
+        OR = np.zeros(0)
+    else:
+        OP = np.asarray(obstacles, dtype=float)
+        OP = _as_array(OP, (OP.shape[0], d), "obstacles")
+        OR = _as_array(obstacle_radii, (OP.shape[0],), "obstacle_radii")
+
+    t0 = time.perf_counter()
+    idx = (
+        find_neighbors(P, opts.neighbor_distance, opts.max_neighbors)
+        if neighbors is None
+        else np.asarray(neighbors, dtype=np.int64)
+    )
+    t1 = time.perf_counter()
+    if opts.method == "report":
+        from .report import report_batch
+
+        v, codes = report_batch(P, V, VP, Rr, S, idx, OP, OR, opts)
+        t2 = time.perf_counter()
+        return SwarmSelection(
+            v, codes, np.zeros(n, dtype=np.int64), idx, (t1 - t0) * 1e6, 0.0, (t2 - t1) * 1e6
+        )
+
+    batch = swarm_batch(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts)
+    t2 = time.perf_counter()
+    backend = registry.resolve(opts.solver)
+    if backend is None or backend.name == "exact":
+        v, codes, fails = run_chain(batch, opts, force_grid=backend is None)
+    else:
+        # Comparison path for external backends: one Python-level call per agent.
+        v, codes, fails = _per_agent(batch, opts, backend)
+    t3 = time.perf_counter()
+    return SwarmSelection(v, codes, fails, idx, (t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6)
+
+
+def swarm_batch(
+    P: Array,
+    V: Array,
+    VP: Array,
+    Rr: Array,
+    S: Array,
+    prio: Array,
+    coop: NDArray[np.bool_],
+    idx: NDArray[np.int64],
+    OP: Array,
+    OR: Array,
+    opts: Options,
+) -> ConstraintBatch:
+    """Gather neighbour/obstacle pairs of every agent and build their constraints."""
+    n, d = P.shape
+    valid = idx >= 0
+    j = np.where(valid, idx, 0)
+    O = OP.shape[0]
+    if O:
+        # Obstacles within reach of the time horizon at full speed (RVO2's range).
+        gap = np.linalg.norm(OP[None, :, :] - P[:, None, :], axis=2) - OR[None, :]
+        obs_valid = gap <= (opts.obstacle_tau * S + Rr)[:, None]
+    else:
+        obs_valid = np.zeros((n, 0), dtype=bool)
+    # Coincident agents with equal velocities separate along +-x by index order.
+    sign = np.where(np.arange(n)[:, None] < j, 1.0, -1.0)
+    tiebreak = np.zeros((n, idx.shape[1], d))
+    tiebreak[..., 0] = sign
+    return build_batch(
+        opts,
+        position=P,
+        velocity=V,
+        preferred=VP,
+        radius=Rr,
+        max_speed=S,
+        priority=prio,
+        nbr_pos=P[j],
+        nbr_vel=V[j],
+        nbr_radius=Rr[j],
+        nbr_priority=prio[j],
+        nbr_coop=coop[j],
+        nbr_resp=np.full(idx.shape, np.nan),
+        nbr_valid=valid,
+        obs_pos=np.broadcast_to(OP, (n, O, d)),
+        obs_radius=np.broadcast_to(OR, (n, O)),
+        obs_valid=obs_valid,
+        tiebreak=tiebreak,
+    )
+
+
+def agent_set(batch: ConstraintBatch, i: int) -> ConstraintSet:
+    """Agent i of a batch as a :class:`ConstraintSet` (rows labelled by kind and slot)."""
+    from dataclasses import fields, replace
+
+    sub: dict[str, Any] = {}
+    for f in fields(batch):
+        val = getattr(batch, f.name)
+        if isinstance(val, np.ndarray):
+            sub[f.name] = val[i : i + 1]
+    one = replace(batch, **sub)
+    L = int(batch.n_limits[i])
+    O = batch.n_obstacles
+    J = int(batch.count[i]) - L - O
+    labels = (
+        ("vertical_up", "vertical_down", "altitude_min", "altitude_max")[:L]
+        + tuple(f"obstacle:{k}" for k in range(O))
+        + tuple(f"neighbor:{k}" for k in range(J))
+    )
+    accel = int(batch.n_balls[i]) == 2
+    return ConstraintSet(
+        batch=one,
+        labels=labels,
+        max_speed=float(batch.ball_radii[i, 0]),
+        accel_center=tuple(batch.ball_centers[i, 1]) if accel else None,
+        accel_radius=float(batch.ball_radii[i, 1]) if accel else None,
+    )
+
+
+def _per_agent(
+    batch: ConstraintBatch, opts: Options, backend: Backend
+) -> tuple[Array, NDArray[np.int64], NDArray[np.int64]]:
+    v, codes, fails = run_chain(batch, opts)
+    for i in range(batch.n):
+        cs = agent_set(batch, i)
+        try:
+            res = backend.solve(cs)
+        except Exception:  # pragma: no cover - backend bugs
+            log.exception("backend %s raised", backend.name)
+            continue
+        if (
+            res.status == "optimal"
+            and verify(cs, res.velocity, max(10 * backend.tolerance, 1e-6)) is None
+        ):
+            v[i] = res.velocity
+            codes[i] = K.STATUS_OPTIMAL
+    return v, codes, fails

@@ -1,0 +1,309 @@
+"""Value types of the velocity selection core: agents, neighbours, options, answers.
+
+Units: positions [m], velocities [m/s], times [s], accelerations [m/s^2]. The dimension
+of a problem is the length of its vectors, 2 or 3; in 3D the third axis is up (z up).
+Every constructor validates its input and raises ``ValueError`` naming the field.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+METHODS = ("orca", "vo", "rvo", "report")
+FALLBACKS = ("grid", "relaxed")
+
+
+class Status(str, Enum):
+    """How an answer was obtained, from best to worst."""
+
+    OPTIMAL = "optimal"  # the QP/SOCP was feasible: nearest velocity to the preferred one
+    GRID = "grid"  # QP infeasible; a grid candidate outside every truncated VO
+    RELAXED = "relaxed"  # least violation of the agent constraints, obstacles kept
+    STOP = "stop"  # nothing safe: brake towards hover as hard as the limits allow
+
+
+STATUS_BY_CODE = (Status.OPTIMAL, Status.GRID, Status.RELAXED, Status.STOP)
+
+
+def vector(value: Any, name: str, dim: int | None = None) -> tuple[float, ...]:
+    """A tuple of 2 or 3 finite floats, or ValueError naming ``name``."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        try:
+            value = list(value)
+        except TypeError:
+            raise ValueError(f"{name}: expected a list of 2 or 3 numbers") from None
+    if len(value) not in (2, 3):
+        raise ValueError(f"{name}: expected 2 or 3 numbers, got {len(value)}")
+    out = []
+    for i, item in enumerate(value):
+        if isinstance(item, bool) or not isinstance(item, (int, float)):
+            try:
+                item = float(item)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}[{i}]: not a number") from None
+        f = float(item)
+        if not math.isfinite(f):
+            raise ValueError(f"{name}[{i}]: must be finite, got {f}")
+        out.append(f)
+    if dim is not None and len(out) != dim:
+        raise ValueError(f"{name}: has {len(out)} components but the problem is {dim}D")
+    return tuple(out)
+
+
+def positive(value: Any, name: str, *, allow_zero: bool = False, allow_inf: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name}: not a number")
+    f = float(value)
+    if math.isnan(f) or (math.isinf(f) and not (allow_inf and f > 0)):
+        raise ValueError(f"{name}: must be finite, got {f}")
+    if f < 0.0 or (f == 0.0 and not allow_zero):
+        raise ValueError(f"{name}: must be {'non-negative' if allow_zero else 'positive'}, got {f}")
+    return f
+
+
+def _optional_positive(value: Any, name: str) -> float | None:
+    return None if value is None else positive(value, name)
+
+
+@dataclass(frozen=True)
+class Agent:
+    """The agent choosing a velocity.
+
+    Attributes:
+        position: [m].
+        velocity: current velocity [m/s].
+        preferred_velocity: where it wants to go [m/s].
+        radius: physical radius [m].
+        max_speed: speed limit [m/s].
+        priority: relative priority (> 0, default 1); of a pair, the agent with the
+            higher priority takes the smaller share of the avoiding (rescue runs first).
+    """
+
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    preferred_velocity: tuple[float, ...]
+    radius: float
+    max_speed: float
+    priority: float = 1.0
+
+    def __post_init__(self) -> None:
+        pos = vector(self.position, "agent.position")
+        object.__setattr__(self, "position", pos)
+        object.__setattr__(self, "velocity", vector(self.velocity, "agent.velocity", len(pos)))
+        object.__setattr__(
+            self,
+            "preferred_velocity",
+            vector(self.preferred_velocity, "agent.preferred_velocity", len(pos)),
+        )
+        object.__setattr__(self, "radius", positive(self.radius, "agent.radius"))
+        object.__setattr__(self, "max_speed", positive(self.max_speed, "agent.max_speed"))
+        object.__setattr__(self, "priority", positive(self.priority, "agent.priority"))
+
+    @property
+    def dim(self) -> int:
+        return len(self.position)
+
+
+@dataclass(frozen=True)
+class Neighbor:
+    """Another agent (disc/sphere) nearby.
+
+    Attributes:
+        position: [m]. velocity: [m/s]. radius: [m].
+        cooperative: whether it runs the same avoidance (then each side takes a share
+            of the avoiding); a non-cooperative one is avoided entirely by the agent.
+        priority: its priority (see :class:`Agent`), default 1.
+        responsibility: explicit share of the avoiding taken by the agent for this pair
+            (0 < r <= 1); overrides cooperative/priority.
+    """
+
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    radius: float
+    cooperative: bool = True
+    priority: float = 1.0
+    responsibility: float | None = None
+
+    def __post_init__(self) -> None:
+        pos = vector(self.position, "neighbor.position")
+        object.__setattr__(self, "position", pos)
+        object.__setattr__(self, "velocity", vector(self.velocity, "neighbor.velocity", len(pos)))
+        object.__setattr__(self, "radius", positive(self.radius, "neighbor.radius"))
+        object.__setattr__(self, "priority", positive(self.priority, "neighbor.priority"))
+        if self.responsibility is not None:
+            r = positive(self.responsibility, "neighbor.responsibility")
+            if r > 1.0:
+                raise ValueError(f"neighbor.responsibility: must be in (0, 1], got {r}")
+            object.__setattr__(self, "responsibility", r)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static circle (2D) or sphere (3D): a hard constraint, never relaxed."""
+
+    position: tuple[float, ...]
+    radius: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", vector(self.position, "obstacle.position"))
+        object.__setattr__(self, "radius", positive(self.radius, "obstacle.radius"))
+
+
+@dataclass(frozen=True)
+class Options:
+    """How to select a velocity.
+
+    Attributes:
+        method: ``orca`` (default), ``vo``, ``rvo`` or ``report``.
+        solver: a backend name or ``auto`` (see ``swarmvo solvers``).
+        time_horizon: tau of the agent VOs [s].
+        obstacle_time_horizon: tau of the static obstacle VOs [s]; default time_horizon.
+        time_step: control period [s]: the cut-off used once two agents overlap, and the
+            step over which max_acceleration applies.
+        safety_margin: added to every combined radius [m].
+        max_acceleration: bound on |v - v_current| / time_step [m/s^2] (a ball around
+            the current velocity); None for no bound.
+        max_vertical_speed: bound on |v_z| in 3D [m/s].
+        altitude_min, altitude_max: keep z + v_z * time_horizon within these [m] (3D).
+        weights: per-axis weights of the distance to the preferred velocity.
+        fallback: what to try, in order, when the QP is infeasible (``grid``,
+            ``relaxed``); ``stop`` always comes last. ``("relaxed",)`` is RVO2's rule.
+        grid_rings, grid_directions: resolution of the fallback grid search.
+        neighbor_distance [m] (inf: unlimited), max_neighbors: neighbour search of the
+            swarm path.
+        report_radius_factor, report_extension [m/s], report_grid_step [m/s]: the source
+            report's 1.5x radius, cone extension and candidate spacing.
+    """
+
+    method: str = "orca"
+    solver: str = "auto"
+    time_horizon: float = 5.0
+    obstacle_time_horizon: float | None = None
+    time_step: float = 0.1
+    safety_margin: float = 0.0
+    max_acceleration: float | None = None
+    max_vertical_speed: float | None = None
+    altitude_min: float | None = None
+    altitude_max: float | None = None
+    weights: tuple[float, ...] | None = None
+    fallback: tuple[str, ...] = FALLBACKS
+    grid_rings: int = 12
+    grid_directions: int = 0
+    neighbor_distance: float = 15.0
+    max_neighbors: int = 10
+    report_radius_factor: float = 1.5
+    report_extension: float = 3.0
+    report_grid_step: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"options.method: unknown method {self.method!r}; one of {METHODS}")
+        if not isinstance(self.solver, str) or not self.solver:
+            raise ValueError("options.solver: expected a backend name")
+        for name in ("time_horizon", "time_step"):
+            object.__setattr__(self, name, positive(getattr(self, name), f"options.{name}"))
+        object.__setattr__(
+            self,
+            "neighbor_distance",
+            positive(self.neighbor_distance, "options.neighbor_distance", allow_inf=True),
+        )
+        for name in ("obstacle_time_horizon", "max_acceleration", "max_vertical_speed"):
+            object.__setattr__(
+                self, name, _optional_positive(getattr(self, name), f"options.{name}")
+            )
+        for name in ("report_radius_factor", "report_grid_step"):
+            object.__setattr__(self, name, positive(getattr(self, name), f"options.{name}"))
+        object.__setattr__(
+            self,
+            "report_extension",
+            positive(self.report_extension, "options.report_extension", allow_zero=True),
+        )
+        object.__setattr__(
+            self,
+            "safety_margin",
+            positive(self.safety_margin, "options.safety_margin", allow_zero=True),
+        )
+        for name in ("altitude_min", "altitude_max"):
+            v = getattr(self, name)
+            if v is not None:
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise ValueError(f"options.{name}: must be a finite number")
+                object.__setattr__(self, name, float(v))
+        if (
+            self.altitude_min is not None
+            and self.altitude_max is not None
+            and self.altitude_min >= self.altitude_max
+        ):
+            raise ValueError("options.altitude_min: must be below options.altitude_max")
+        if self.weights is not None:
+            w = vector(self.weights, "options.weights")
+            if any(x <= 0.0 for x in w):
+                raise ValueError("options.weights: every weight must be positive")
+            object.__setattr__(self, "weights", w)
+        fb = tuple(self.fallback)
+        for f in fb:
+            if f not in FALLBACKS:
+                raise ValueError(f"options.fallback: unknown step {f!r}; use {FALLBACKS}")
+        if len(set(fb)) != len(fb):
+            raise ValueError("options.fallback: a step is listed twice")
+        object.__setattr__(self, "fallback", fb)
+        for name, lo, hi in (("grid_rings", 1, 200), ("grid_directions", 0, 20000)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"options.{name}: must be an integer in [{lo}, {hi}]")
+        if (
+            isinstance(self.max_neighbors, bool)
+            or not isinstance(self.max_neighbors, int)
+            or self.max_neighbors < 0
+        ):
+            raise ValueError("options.max_neighbors: must be a non-negative integer")
+
+    @property
+    def obstacle_tau(self) -> float:
+        return self.obstacle_time_horizon if self.obstacle_time_horizon else self.time_horizon
+
+
+@dataclass(frozen=True)
+class Selection:
+    """One agent's answer.
+
+    Attributes:
+        velocity: the selected velocity [m/s].
+        status: how it was obtained (:class:`Status`).
+        solver: the backend that produced it (``grid`` / ``relaxed`` answers name the
+            fallback that did).
+        method: the VO method used.
+        solve_time_us: wall time of the selection, constraint building included [us].
+        n_constraints: half-spaces in the problem (limits, obstacles, neighbours).
+        active: labels of the constraints tight at the answer (``neighbor:2``, ``speed``...).
+        min_time_to_collision: earliest collision at this velocity if everything else
+            keeps its velocity [s]; None when there is none.
+        diagnostics: anything else worth knowing (backend notes, first infeasible row).
+    """
+
+    velocity: tuple[float, ...]
+    status: Status
+    solver: str
+    method: str
+    solve_time_us: float
+    n_constraints: int
+    active: tuple[str, ...] = ()
+    min_time_to_collision: float | None = None
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "velocity": list(self.velocity),
+            "status": self.status.value,
+            "solver": self.solver,
+            "method": self.method,
+            "solve_time_us": round(self.solve_time_us, 3),
+            "n_constraints": self.n_constraints,
+            "active": list(self.active),
+            "min_time_to_collision": self.min_time_to_collision,
+            "diagnostics": self.diagnostics,
+        }
