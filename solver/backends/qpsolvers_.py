@@ -21,7 +21,9 @@ QPSOLVERS_BACKENDS: dict[str, tuple[str, float, int, dict[str, Any]]] = {
     "quadprog": ("quadprog", 1e-6, 21, {}),
     "piqp": ("piqp", 1e-5, 24, {}),
     "clarabel": ("clarabel", 1e-5, 25, {}),
-    "proxqp": ("proxqp", 1e-5, 26, {}),
+    # ProxQP at its defaults returned optima off by up to 0.7 m/s marked solved (20 of 48
+    # suite problems); with eps_abs = 1e-10 it is within 2e-5.
+    "proxqp": ("proxqp", 1e-4, 26, {"eps_abs": 1e-10, "eps_rel": 0.0}),
     # OSQP's default tolerance is about 1e-3; tightened here so its answer is usable.
     "osqp": ("osqp", 1e-3, 27, {"eps_abs": 1e-7, "eps_rel": 1e-7, "polish": True}),
 }

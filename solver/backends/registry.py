@@ -5,6 +5,7 @@ from __future__ import annotations
 from functools import cache, lru_cache
 from typing import Any
 
+from ..constraints import speed_polytope
 from .base import POLY_FACETS, Backend
 from .clarabel_ import ClarabelSocBackend
 from .cvxpy_ import CvxpyBackend
@@ -15,7 +16,16 @@ from .qpsolvers_ import QPSOLVERS_BACKENDS, QpsolversBackend
 #: Modes that are not a QP backend: ``auto`` resolves to one; ``grid`` skips the QP and
 #: searches the candidate grid first (the source report's approach, exact VO test).
 SPECIAL = ("auto", "grid")
-_POLY = f"inscribed polytope ({POLY_FACETS[2]}-gon in 2D, {POLY_FACETS[3]} facets in 3D)"
+
+
+@cache
+def _poly_text() -> str:
+    loss2 = 100 * (1 - speed_polytope(2, POLY_FACETS[2])[1])
+    loss3 = 100 * (1 - speed_polytope(3, POLY_FACETS[3])[1])
+    return (
+        f"inscribed polytope, {POLY_FACETS[2]}-gon 2D / {POLY_FACETS[3]} facets 3D "
+        f"(speed loss up to {loss2:.2f}% / {loss3:.2f}%)"
+    )
 
 
 @lru_cache(maxsize=1)
@@ -75,7 +85,7 @@ def describe() -> list[dict[str, Any]]:
                 "name": b.name,
                 "available": ok,
                 "reason": why,
-                "speed_limit": "exact ball (SOCP)" if b.exact_ball else _POLY,
+                "speed_limit": "exact ball (SOCP)" if b.exact_ball else _poly_text(),
                 "supports": [
                     "halfspaces",
                     "speed",
