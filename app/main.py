@@ -89,7 +89,7 @@ def _install_error_handlers(app: FastAPI) -> None:
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
         parts = []
         for err in exc.errors():
-            loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body")
+            loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body") or "body"
             msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
             parts.append(f"{loc}: {msg}" if loc and not msg.startswith(loc) else msg)
         return JSONResponse(status_code=422, content={"detail": "; ".join(parts) or "invalid body"})

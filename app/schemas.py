@@ -183,7 +183,7 @@ def format_validation_error(exc: ValidationError) -> str:
     """``field.path: message; ...`` from a pydantic error."""
     parts = []
     for err in exc.errors():
-        loc = ".".join(str(x) for x in err.get("loc", ()) if x not in ("body",))
+        loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body") or "body"
         msg = err.get("msg", "invalid")
         msg = msg.removeprefix("Value error, ")
         parts.append(f"{loc}: {msg}" if loc and not msg.startswith(loc) else msg)

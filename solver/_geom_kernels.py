@@ -254,7 +254,7 @@ def vo_hit(pp, pw, ww, r2, tau):
     """
     if pp < r2:
         return pw >= 0.0
-    if pw <= 0.0:
+    if pw <= 0.0 or ww <= 0.0:
         return False
     t = min(pw / ww, tau)
     return pp - 2.0 * t * pw + t * t * ww < r2

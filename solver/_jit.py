@@ -1,27 +1,52 @@
 """numba's ``njit`` when numba is importable, else a no-op decorator.
 
-The kernels in :mod:`solver._kernels` are written in the subset of Python that numba
-compiles, so the same code runs (slowly) as plain Python where numba is missing, e.g.
-on a board without an LLVM wheel. ``NUMBA_AVAILABLE`` says which one is in use.
+The kernels in :mod:`solver._kernels` and :mod:`solver._geom_kernels` are written in the
+subset of Python that numba compiles, so the same code runs (slowly) as plain Python
+where numba is missing. ``NUMBA_AVAILABLE`` says which one is in use.
+
+Compiled code is cached on disk. numba's cache does not notice when a function that a
+cached kernel calls lives in another file and changes, so the cache directory is keyed
+by a hash of all kernel sources (and the compile flags below): editing any kernel gives
+a fresh cache. It lives under ``$SWARMVO_CACHE_DIR`` (default ``~/.cache/swarmvo``),
+not in the installed package, which may be read-only.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
+
+_FLAGS = {"cache": True, "nogil": True, "error_model": "numpy"}
+_KERNEL_FILES = ("_jit.py", "_kernels.py", "_geom_kernels.py")
+
+
+def _cache_dir() -> str:
+    here = Path(__file__).parent
+    h = hashlib.sha256()
+    for name in _KERNEL_FILES:
+        h.update((here / name).read_bytes())
+    base = os.environ.get("SWARMVO_CACHE_DIR") or os.path.join(
+        os.path.expanduser("~"), ".cache", "swarmvo"
+    )
+    return os.path.join(base, "numba-" + h.hexdigest()[:16])
+
 
 try:  # pragma: no cover - exercised implicitly
     if os.environ.get("SWARMVO_DISABLE_NUMBA") == "1":
         raise ImportError("disabled by SWARMVO_DISABLE_NUMBA=1")
+    if "NUMBA_CACHE_DIR" not in os.environ:
+        os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
     import numba
 
     NUMBA_AVAILABLE = True
     NUMBA_REASON = f"numba {numba.__version__}"
 
     def njit(*args: Any, **kwargs: Any) -> Any:
-        kwargs.setdefault("cache", True)
-        kwargs.setdefault("nogil", True)
+        for key, value in _FLAGS.items():
+            kwargs.setdefault(key, value)
         return numba.njit(*args, **kwargs)
 
 except ImportError as exc:  # pragma: no cover - depends on the machine

@@ -65,7 +65,25 @@ def run_chain(
         force_grid, "grid" in options.fallback, "relaxed" in options.fallback,
         out_v, out_status, out_fail,
     )  # fmt: skip
+    bad = ~np.all(np.isfinite(out_v), axis=1)
+    if np.any(bad):
+        # Numerically degenerate input: never hand out NaN; brake instead.
+        log.warning("non-finite answer for %d agent(s); braking", int(bad.sum()))
+        out_v[bad] = brake_velocity(batch)[bad]
+        out_status[bad] = K.STATUS_STOP
     return out_v, out_status, out_fail
+
+
+def brake_velocity(batch: ConstraintBatch) -> Array:
+    """Hover (zero velocity), or as close to it as the acceleration ball allows."""
+    v = np.zeros((batch.n, batch.dim))
+    accel = batch.n_balls == 2
+    c = batch.ball_centers[:, 1]
+    r = batch.ball_radii[:, 1]
+    norm = np.linalg.norm(c, axis=1)
+    far = accel & (norm > r)
+    v[far] = c[far] * (1.0 - r[far] / norm[far])[:, None]
+    return v
 
 
 def verify(cs: ConstraintSet, v: Array | None, tol: float) -> str | None:

@@ -26,7 +26,9 @@ def random_problem(rng, dim, k, accel=False, weights=False):
         p = rng.uniform(-12, 12, dim)
         if np.linalg.norm(p) < 2.5:
             continue
-        nbs.append(Neighbor(tuple(p), tuple(rng.uniform(-1.5, 1.5, dim)), float(rng.uniform(0.3, 1.0))))
+        nbs.append(
+            Neighbor(tuple(p), tuple(rng.uniform(-1.5, 1.5, dim)), float(rng.uniform(0.3, 1.0)))
+        )
     opts = Options(
         time_horizon=4.0,
         max_acceleration=20.0 if accel else None,
@@ -44,7 +46,10 @@ def feasible_problems(dim, count, seed, **kw):
         k = int(rng.choice([1, 5, 10, 30]))
         agent, nbs, opts = random_problem(rng, dim, k, **kw)
         cs = build_constraints(agent, nbs, options=opts)
-        if solve_one(cs)[0] == cs.batch.count[0] and solve_one(polytope_form(cs))[0] == polytope_form(cs).batch.count[0]:
+        if (
+            solve_one(cs)[0] == cs.batch.count[0]
+            and solve_one(polytope_form(cs))[0] == polytope_form(cs).batch.count[0]
+        ):
             out.append(cs)
     return out
 
@@ -106,9 +111,13 @@ def test_wrong_answer_from_backend_is_caught(monkeypatch):
     b = registry.backends()["daqp-native"]
     if not registry.availability("daqp-native")[0]:
         pytest.skip("daqp missing")
-    monkeypatch.setattr(type(b), "solve", lambda self, cs: BackendResult("optimal", np.array([9.0, 9.0])))
+    monkeypatch.setattr(
+        type(b), "solve", lambda self, cs: BackendResult("optimal", np.array([9.0, 9.0]))
+    )
     a = Agent((0, 0), (1, 0), (1, 0), 0.5, 2.0)
-    sel = select_velocity(a, [Neighbor((5, 0), (-1, 0), 0.5)], options=Options(solver="daqp-native"))
+    sel = select_velocity(
+        a, [Neighbor((5, 0), (-1, 0), 0.5)], options=Options(solver="daqp-native")
+    )
     assert sel.solver == "exact"
     assert "backend_error" in sel.diagnostics
     assert np.linalg.norm(sel.velocity) <= 2.0

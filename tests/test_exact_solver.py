@@ -111,7 +111,9 @@ def test_non_cooperative_neighbour_gets_full_responsibility():
 def test_obstacle_is_hard_and_agents_relaxed():
     # An obstacle dead ahead and a crowd: the answer never violates the obstacle row.
     a = Agent((0, 0), (1, 0), (1, 0), 0.5, 1.0)
-    nbs = [Neighbor((0.9 * math.cos(t), 0.9 * math.sin(t)), (0, 0), 0.5) for t in np.linspace(0, 6, 6)]
+    nbs = [
+        Neighbor((0.9 * math.cos(t), 0.9 * math.sin(t)), (0, 0), 0.5) for t in np.linspace(0, 6, 6)
+    ]
     sel = select_velocity(a, nbs, [Obstacle((3, 0), 1.0)], Options(fallback=("relaxed",)))
     cs = build_constraints(a, nbs, [Obstacle((3, 0), 1.0)], Options())
     assert sel.status in (Status.RELAXED, Status.STOP)
@@ -172,4 +174,9 @@ def test_solve_one_matches_chain_when_feasible():
     cs = build_constraints(a, [Neighbor((4, 1), (-1, 0), 0.5), Neighbor((3, -2), (0, 1), 0.5)])
     f, x, y, _ = solve_one(cs)
     assert f == cs.batch.count[0]
-    assert np.allclose(select_velocity(a, [Neighbor((4, 1), (-1, 0), 0.5), Neighbor((3, -2), (0, 1), 0.5)]).velocity, [x, y])
+    assert np.allclose(
+        select_velocity(
+            a, [Neighbor((4, 1), (-1, 0), 0.5), Neighbor((3, -2), (0, 1), 0.5)]
+        ).velocity,
+        [x, y],
+    )

@@ -25,7 +25,9 @@ def run_case(case: dict, fallback=("grid", "relaxed")):
         max_neighbors=n - 1,
         fallback=fallback,
     )
-    return select_velocities(P, V, VP, R, S, options=opts), np.array([a["rvo2_velocity"] for a in A])
+    return select_velocities(P, V, VP, R, S, options=opts), np.array(
+        [a["rvo2_velocity"] for a in A]
+    )
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -82,7 +84,9 @@ def test_swarm_batch_rows_match_single_agent_build():
     R = np.array([a["radius"] for a in A])
     S = np.array([a["max_speed"] for a in A])
     idx = np.array([[j for j in range(n) if j != i] for i in range(n)])
-    batch = swarm_batch(P, V, VP, R, S, np.ones(n), np.ones(n, bool), idx, np.zeros((0, 3)), np.zeros(0), opts)
+    batch = swarm_batch(
+        P, V, VP, R, S, np.ones(n), np.ones(n, bool), idx, np.zeros((0, 3)), np.zeros(0), opts
+    )
     i = 2
     agent = Agent(tuple(P[i]), tuple(V[i]), tuple(VP[i]), R[i], S[i])
     nbs = [Neighbor(tuple(P[j]), tuple(V[j]), R[j]) for j in idx[i]]
