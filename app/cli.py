@@ -87,6 +87,9 @@ def avoid(
     docs = _documents(text)
     if not docs:
         _fail("no request on input")
+    from solver.select import warmup
+
+    warmup()
     errors = 0
     for line_no, doc in docs:
         try:

@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import logging
 import secrets
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import Depends, FastAPI, HTTPException, Request
@@ -17,6 +19,7 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from solver.backends import registry
+from solver.select import warmup
 
 from . import __version__
 from .avoid import BadRequest, answer
@@ -105,10 +108,17 @@ def _install_error_handlers(app: FastAPI) -> None:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     cfg = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        warmup()  # load the compiled kernels before the first request
+        yield
+
     app = FastAPI(
         title="swarmvo",
         version=__version__,
         description="Collision-avoidance velocity selection for drone swarms.",
+        lifespan=lifespan,
     )
     app.state.settings = cfg
     app.add_middleware(BodyLimit, limit=cfg.max_body_bytes)

@@ -192,6 +192,15 @@ def report_batch(
     return report_core(V, VP, S, pair_p, pair_v, pair_r, valid, opts)
 
 
+def _ttc(p: Array, x: Array, r: Array) -> float | None:
+    from .geometry import time_to_collision
+
+    if p.shape[0] == 0:
+        return None
+    t = float(np.min(time_to_collision(p, x, r)))
+    return None if np.isinf(t) else t
+
+
 def select_report(
     agent: Agent,
     neighbors: Sequence[Neighbor],
@@ -199,8 +208,6 @@ def select_report(
     opts: Options,
     t0: float,
 ) -> Selection:
-    from .select import min_time_to_collision
-
     d = agent.dim
     others = [(nb.position, nb.velocity, nb.radius) for nb in neighbors] + [
         (ob.position, (0.0,) * d, ob.radius) for ob in obstacles
@@ -222,13 +229,13 @@ def select_report(
     )
     vel = v[0]
     return Selection(
-        velocity=tuple(float(x) for x in vel),
+        velocity=tuple(float(x) + 0.0 for x in vel),
         status=(Status.OPTIMAL, Status.GRID, Status.RELAXED, Status.STOP)[int(codes[0])],
         solver="report-grid",
         method="report",
         solve_time_us=(time.perf_counter() - t0) * 1e6,
         n_constraints=J,
         active=(),
-        min_time_to_collision=min_time_to_collision(agent, vel, neighbors, obstacles),
+        min_time_to_collision=_ttc(pair_p[0], vel - pair_v[0], pair_r[0]),
         diagnostics={},
     )

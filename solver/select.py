@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from . import _kernels as K
 from .backends import registry
-from .backends.base import Backend
+from .backends.base import Backend, BackendResult
 from .constraints import (
     ConstraintBatch,
     ConstraintSet,
@@ -117,22 +117,17 @@ def _active(cs: ConstraintSet, v: Array) -> tuple[str, ...]:
     return tuple(labels)
 
 
-def min_time_to_collision(
-    agent: Agent, v: Array, neighbors: Sequence[Neighbor], obstacles: Sequence[Obstacle]
-) -> float | None:
-    """Earliest collision at velocity v if the others keep theirs [s]; None if none."""
-    if not neighbors and not obstacles:
+def min_time_to_collision(batch: ConstraintBatch, i: int, v: Array, margin: float) -> float | None:
+    """Earliest contact of agent i at velocity v [s] if the others keep their velocities
+    (physical radii: the safety margin is taken off); None if there is none."""
+    use = batch.vo_radius[i] > 0.0
+    if not np.any(use):
         return None
-    pos = np.asarray(agent.position)
-    ps = [np.asarray(nb.position) - pos for nb in neighbors] + [
-        np.asarray(ob.position) - pos for ob in obstacles
-    ]
-    xs = [v - np.asarray(nb.velocity) for nb in neighbors] + [v for _ in obstacles]
-    rs = [agent.radius + nb.radius for nb in neighbors] + [
-        agent.radius + ob.radius for ob in obstacles
-    ]
-    t = float(np.min(time_to_collision(np.array(ps), np.array(xs), np.array(rs))))
-    return None if math.isinf(t) else t
+    t = time_to_collision(
+        batch.vo_pos[i][use], v - batch.vo_vel[i][use], batch.vo_radius[i][use] - margin
+    )
+    tmin = float(np.min(t))
+    return None if math.isinf(tmin) else tmin
 
 
 def select_velocity(
@@ -180,7 +175,7 @@ def select_velocity(
             res = backend.solve(cs)
         except Exception as exc:  # a backend bug must not reach the caller
             log.exception("backend %s raised", backend.name)
-            res = type("R", (), {"status": "error", "velocity": None, "message": repr(exc)})()
+            res = BackendResult("error", None, repr(exc))
         if res.status == "optimal":
             problem = verify(cs, res.velocity, max(10 * backend.tolerance, 1e-6))
             if problem is None:
@@ -211,16 +206,30 @@ def select_velocity(
         )
     elapsed_us = (time.perf_counter() - t0) * 1e6
     return Selection(
-        velocity=tuple(float(x) for x in v),
+        velocity=tuple(float(x) + 0.0 for x in v),  # + 0.0 turns -0.0 into 0.0
         status=status,
         solver=solver_name,
         method=opts.method,
         solve_time_us=elapsed_us,
         n_constraints=cs.n_constraints,
         active=_active(cs, v),
-        min_time_to_collision=min_time_to_collision(agent, v, neighbors, obstacles),
+        min_time_to_collision=min_time_to_collision(cs.batch, 0, v, opts.safety_margin),
         diagnostics=diag,
     )
+
+
+def warmup() -> None:
+    """Load (or compile) every kernel once, so the first real answer is not the one that
+    pays for it: a 2D and a 3D problem through the whole chain."""
+    for d in (2, 3):
+        z = (0.0,) * d
+        ahead = (1.0,) + (0.0,) * (d - 1)
+        agent = Agent(z, ahead, ahead, 0.5, 1.0)
+        near = Neighbor((1.1,) + (0.0,) * (d - 1), tuple(-x for x in ahead), 0.5, cooperative=False)
+        far = Neighbor((5.0,) + (0.0,) * (d - 1), z, 0.5)
+        for nbs in ([far], [near, far]):
+            select_velocity(agent, nbs, [Obstacle((0.0, 3.0) + (0.0,) * (d - 2), 0.5)])
+            select_velocity(agent, nbs, options=Options(solver="grid"))
 
 
 @dataclass(frozen=True, eq=False)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,8 +27,9 @@ class BackendError(RuntimeError):
     """A backend failed for a reason other than infeasibility (raised from the original)."""
 
 
-@dataclass(frozen=True)
-class BackendResult:
+class BackendResult(NamedTuple):
+    """What a backend answers (a NamedTuple: cheap to build on the per-solve path)."""
+
     status: Literal["optimal", "infeasible", "error"]
     velocity: Array | None = None
     message: str = ""
@@ -57,7 +58,15 @@ class Backend(ABC):
         return True, "built in"
 
     @abstractmethod
-    def solve(self, cs: ConstraintSet) -> BackendResult: ...
+    def prepare(self, cs: ConstraintSet) -> Any:
+        """The problem in this backend's native form (matrices, cones, arguments)."""
+
+    @abstractmethod
+    def solve_prepared(self, data: Any) -> BackendResult:
+        """Solve a problem from :meth:`prepare` (what ``bench solvers`` times)."""
+
+    def solve(self, cs: ConstraintSet) -> BackendResult:
+        return self.solve_prepared(self.prepare(cs))
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ class ClarabelSocBackend(Backend):
             return False, "clarabel is not installed (pip install 'swarmvo[solvers]')"
         return True, "clarabel"
 
-    def solve(self, cs: ConstraintSet) -> BackendResult:
+    def prepare(self, cs: ConstraintSet) -> tuple[Any, ...]:
         import clarabel
         from scipy import sparse
 
@@ -52,8 +53,13 @@ class ClarabelSocBackend(Backend):
         settings.tol_gap_abs = 1e-10
         settings.tol_gap_rel = 1e-10
         settings.tol_feas = 1e-10
+        return P, q, A, b, cones, settings
+
+    def solve_prepared(self, data: tuple[Any, ...]) -> BackendResult:
+        import clarabel
+
         try:
-            sol = clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+            sol = clarabel.DefaultSolver(*data).solve()
         except Exception as exc:
             return BackendResult("error", None, f"{type(exc).__name__}: {exc}")
         status = str(sol.status)

@@ -70,30 +70,34 @@ class CvxpyBackend(Backend):
             self._cache[key] = (prob, par)
         return self._cache[key]
 
-    def solve(self, cs: ConstraintSet) -> BackendResult:
-        import cvxpy as cp
-
+    def prepare(self, cs: ConstraintSet) -> tuple[tuple[int, int, bool], dict[str, Any]]:
         d = cs.dim
         act = cs.active_rows
         Nr = cs.normals[act]
         br = cs.offsets[act]
         k = _bucket(Nr.shape[0])
         accel = cs.accel_center is not None
+        Np = np.zeros((k, d))
+        bp = np.full(k, -1.0)
+        Np[: Nr.shape[0]] = Nr
+        bp[: Nr.shape[0]] = br
+        sw = np.sqrt(cs.weights)
+        values: dict[str, Any] = {
+            "N": Np, "b": bp, "sqrt_w": sw, "target": sw * cs.preferred, "speed": cs.speed_radius,
+        }  # fmt: skip
+        if accel:
+            values["center"] = np.asarray(cs.accel_center)
+            values["reach"] = cs.accel_radius
+        return (d, k, accel), values
+
+    def solve_prepared(self, data: tuple[tuple[int, int, bool], dict[str, Any]]) -> BackendResult:
+        import cvxpy as cp
+
+        key, values = data
         with self._lock:
-            prob, par = self._problem(d, k, accel)
-            Np = np.zeros((k, d))
-            bp = np.full(k, -1.0)
-            Np[: Nr.shape[0]] = Nr
-            bp[: Nr.shape[0]] = br
-            par["N"].value = Np
-            par["b"].value = bp
-            sw = np.sqrt(cs.weights)
-            par["sqrt_w"].value = sw
-            par["target"].value = sw * cs.preferred
-            par["speed"].value = cs.speed_radius
-            if accel:
-                par["center"].value = np.asarray(cs.accel_center)
-                par["reach"].value = cs.accel_radius
+            prob, par = self._problem(*key)
+            for name, value in values.items():
+                par[name].value = value
             try:
                 prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10,
                            tol_feas=1e-10)  # fmt: skip

@@ -25,13 +25,15 @@ class DaqpBackend(Backend):
             return False, "daqp is not installed (pip install 'swarmvo[solvers]')"
         return True, "daqp"
 
-    def solve(self, cs: ConstraintSet) -> BackendResult:
+    def prepare(self, cs: ConstraintSet) -> tuple[np.ndarray, ...]:
+        f = qp_form(cs)
+        return f.P, f.q, f.G, f.h, np.full(f.h.shape[0], -1e30)
+
+    def solve_prepared(self, data: tuple[np.ndarray, ...]) -> BackendResult:
         import daqp
 
-        f = qp_form(cs)
-        lower = np.full(f.h.shape[0], -1e30)
         try:
-            x, _fval, flag, _info = daqp.solve(f.P, f.q, f.G, f.h, lower)
+            x, _fval, flag, _info = daqp.solve(*data)
         except Exception as exc:
             return BackendResult("error", None, f"{type(exc).__name__}: {exc}")
         if flag in _DAQP_OK:

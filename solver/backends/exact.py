@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .. import _kernels as K
@@ -20,19 +22,20 @@ class ExactBackend(Backend):
     def availability(self) -> tuple[bool, str]:
         return True, f"built in ({NUMBA_REASON})"
 
-    def solve(self, cs: ConstraintSet) -> BackendResult:
+    def prepare(self, cs: ConstraintSet) -> tuple[Any, ...]:
         b = cs.batch
-        f, x, y, z = solve_one(cs)
-        v = np.array([x, y, z][: b.dim])
-        if f == int(b.count[0]):
-            return BackendResult("optimal", v)
+        return (
+            b.dim, b.normals[0], b.offsets[0], int(b.count[0]), b.ball_centers[0],
+            b.ball_radii[0], int(b.n_balls[0]), b.weights[0], b.preferred[0],
+        )  # fmt: skip
+
+    def solve_prepared(self, data: tuple[Any, ...]) -> BackendResult:
+        f, x, y, z = K.solve_one(*data)
+        if f == data[3]:
+            return BackendResult("optimal", np.array((x, y) if data[0] == 2 else (x, y, z)))
         return BackendResult("infeasible", None, f"row {f} cannot be met")
 
 
 def solve_one(cs: ConstraintSet) -> tuple[int, float, float, float]:
     """One compiled QP solve, no fallbacks: (first failing row or count, x, y, z)."""
-    b = cs.batch
-    return K.solve_one(
-        b.dim, b.normals[0], b.offsets[0], int(b.count[0]), b.ball_centers[0],
-        b.ball_radii[0], int(b.n_balls[0]), b.weights[0], b.preferred[0],
-    )  # fmt: skip
+    return K.solve_one(*ExactBackend().prepare(cs))  # type: ignore[no-any-return]

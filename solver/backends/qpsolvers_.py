@@ -13,14 +13,15 @@ from typing import Any
 import numpy as np
 
 from ..constraints import ConstraintSet
-from .base import Backend, BackendResult, qp_form
+from .base import Backend, BackendResult, QPForm, qp_form
 
 # name -> (qpsolvers solver name, tolerance held to [m/s], rank, extra solver settings)
 QPSOLVERS_BACKENDS: dict[str, tuple[str, float, int, dict[str, Any]]] = {
     "daqp": ("daqp", 1e-6, 20, {}),
     "quadprog": ("quadprog", 1e-6, 21, {}),
     "piqp": ("piqp", 1e-5, 24, {}),
-    "clarabel": ("clarabel", 1e-5, 25, {}),
+    # 1 in 200 of bench solvers' 3D problems was 2e-5 off at Clarabel's defaults.
+    "clarabel": ("clarabel", 1e-4, 25, {}),
     # ProxQP at its defaults returned optima off by up to 0.7 m/s marked solved (20 of 48
     # suite problems); with eps_abs = 1e-10 it is within 2e-5.
     "proxqp": ("proxqp", 1e-4, 26, {"eps_abs": 1e-10, "eps_rel": 0.0}),
@@ -48,10 +49,12 @@ class QpsolversBackend(Backend):
             return False, f"qpsolvers has no {self.qp_name!r} solver installed"
         return True, f"qpsolvers {qpsolvers.__version__}"
 
-    def solve(self, cs: ConstraintSet) -> BackendResult:
+    def prepare(self, cs: ConstraintSet) -> QPForm:
+        return qp_form(cs)
+
+    def solve_prepared(self, f: QPForm) -> BackendResult:
         import qpsolvers
 
-        f = qp_form(cs)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
