@@ -4,9 +4,10 @@ Cases: 2D and 3D; 1, 5, 10 and 30 neighbours; feasible and infeasible. For each 
 backend: median and p99 microseconds per solve (one Python-level call per problem on
 data each backend prepared beforehand in its native form, so adapters are not timed),
 agreement with the reference optimum (the exact solver on the same form: ball form for
-SOCP backends, polytope form for pure-QP ones), and the ratio to the fastest. The exact solver is also timed batched (one compiled call for all the
-problems of a case, per problem) and, on infeasible cases, through the whole fallback
-chain. Writes ``solvers.json`` and ``solvers.md`` under the output directory.
+SOCP backends, polytope form for pure-QP ones), and the ratio to the fastest. The exact
+solver is also timed batched (one compiled call for all the problems of a case, per
+problem) and, on infeasible cases, through the whole fallback chain. Writes
+``solvers.json`` and ``solvers.md`` under the output directory.
 """
 
 from __future__ import annotations
@@ -213,9 +214,8 @@ def run(
                     "rows": rows,
                 }
                 result["cases"].append(case)
-                table = Table(
-                    title=f"{dim}D, {k} neighbours, {'feasible' if feasible else 'infeasible'} ({len(sets)} problems)"
-                )
+                kind = "feasible" if feasible else "infeasible"
+                table = Table(title=f"{dim}D, {k} neighbours, {kind} ({len(sets)} problems)")
                 for col in ("backend", "median us", "p99 us", "x fastest", "agree", "max error"):
                     table.add_column(col, justify="right" if col != "backend" else "left")
                 for r in rows:
