@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from solver import Agent, Neighbor, Obstacle, Options, Status, build_constraints, select_velocity
+from solver.select import select_velocities
 from solver import _kernels as K
 from solver.backends.exact import solve_one
 
@@ -180,3 +181,25 @@ def test_solve_one_matches_chain_when_feasible():
         ).velocity,
         [x, y],
     )
+
+
+def test_safety_margin_widens_the_vo():
+    a = Agent((0, 0), (1, 0), (1, 0), 0.5, 2.0)
+    nb = [Neighbor((6, 0.8), (-1, 0), 0.5)]
+    plain = select_velocity(a, nb)
+    wide = select_velocity(a, nb, options=Options(safety_margin=0.5))
+    dev = lambda s: np.linalg.norm(np.subtract(s.velocity, (1, 0)))  # noqa: E731
+    assert dev(wide) > dev(plain) > 0
+
+
+def test_swarm_with_obstacles_priorities_and_non_cooperative():
+    P = np.array([[0.0, 0.0], [8.0, 0.3], [4.0, 3.0]])
+    V = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]])
+    res = select_velocities(P, V, V, np.full(3, 0.5), np.full(3, 2.0), priorities=[1.0, 3.0, 1.0],
+                            cooperative=[True, True, False], obstacles=[[4.0, -2.0]],
+                            obstacle_radii=[0.5], options=Options(time_horizon=8))  # fmt: skip
+    assert res.status_counts()["optimal"] == 3
+    # Agent 0 has the lower priority of the head-on pair: it deviates more than agent 1.
+    d0 = np.linalg.norm(res.velocities[0] - V[0])
+    d1 = np.linalg.norm(res.velocities[1] - V[1])
+    assert d0 > d1 > 0

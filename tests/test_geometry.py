@@ -128,3 +128,14 @@ def test_in_truncated_vo_and_time_to_collision():
     assert in_truncated_vo(q, np.array([[0.0, 0.0]]), 2.0, 5.0)[0]
     assert not in_truncated_vo(q, np.array([[-1.0, 0.0]]), 2.0, 5.0)[0]
     assert time_to_collision(q, np.array([[0.0, 0.0]]), 2.0)[0] == 0.0
+
+
+def test_crossing_at_right_angles_2d():
+    # A at 0 flying +x at 1, B at (5, -5) flying +y at 1: both reach (5, 0) at t = 5.
+    # Relative velocity (1, -1) points straight at B: |u| = |x| sin(theta), sin = R/|p|.
+    p, x, R = [5.0, -5.0], [1.0, -1.0], 1.0
+    u, n = cb(p, x, R=R, tau=10.0)
+    sin_t = R / math.hypot(5, 5)
+    assert np.linalg.norm(u) == pytest.approx(math.hypot(1, 1) * sin_t)
+    assert n @ np.array(x) == pytest.approx(-math.hypot(1, 1) * sin_t)  # n points off the axis
+    assert np.linalg.norm(n) == pytest.approx(1.0)

@@ -138,3 +138,39 @@ def test_every_input_gets_an_answer_within_the_speed_limit(sc, method, fallback)
     sel = select_velocity(agent, nbs, options=Options(method=method, fallback=fallback))
     assert sel.status in tuple(Status)
     assert np.linalg.norm(sel.velocity) <= agent.max_speed * (1 + 1e-9) + 1e-9
+
+
+@st.composite
+def crowd(draw):
+    """Neighbours close around the agent, closing in: the QP is often infeasible."""
+    d = draw(st.sampled_from([2, 3]))
+    k = draw(st.integers(2, 8))
+    agent = Agent((0.0,) * d, (0.0,) * d, tuple(draw(st.lists(speed, min_size=d, max_size=d))),
+                  0.5, draw(st.floats(1.0, 3.0)))  # fmt: skip
+    nbs = []
+    for _ in range(k):
+        u = np.array(draw(st.lists(st.floats(-1, 1), min_size=d, max_size=d)))
+        if np.linalg.norm(u) < 1e-3:
+            continue
+        u /= np.linalg.norm(u)
+        dist = draw(st.floats(1.05, 4.0))
+        closing = draw(st.floats(0.0, 2.0))
+        nbs.append(
+            Neighbor(tuple(u * dist), tuple(-u * closing), 0.5, cooperative=draw(st.booleans()))
+        )
+    return agent, nbs
+
+
+@SETTINGS
+@given(crowd())
+def test_grid_answer_is_outside_every_exact_vo(sc):
+    agent, nbs = sc
+    opts = Options(method="orca", time_horizon=3.0)
+    sel = select_velocity(agent, nbs, options=opts)
+    assume(sel.status == Status.GRID)
+    pos = np.array(agent.position)
+    P = np.array([np.array(nb.position) - pos for nb in nbs])
+    X = np.array([np.array(sel.velocity) - np.array(nb.velocity) for nb in nbs])
+    Rr = np.array([agent.radius + nb.radius for nb in nbs])
+    assert not in_truncated_vo(P, X, Rr, 3.0).any()
+    assert np.linalg.norm(sel.velocity) <= agent.max_speed + 1e-9
