@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from solver import Agent, Neighbor, Obstacle, Options, Status, build_constraints, select_velocity
-from solver.select import select_velocities
 from solver import _kernels as K
 from solver.backends.exact import solve_one
+from solver.select import select_velocities
 
 
 def solve(N, b, *, balls=((0.0, 0.0), 10.0), second=None, w=(1.0, 1.0), t=(0.0, 0.0)):
