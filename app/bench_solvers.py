@@ -155,7 +155,8 @@ def run_case(
     per: list[float] = []
     for _ in range(max(repeat, 3)):
         t0 = time.perf_counter_ns()
-        v, codes, _ = run_chain(batch, opts)
+        chain = run_chain(batch, opts)
+        v, codes = chain.velocities, chain.status
         per.append((time.perf_counter_ns() - t0) / 1e3 / len(sets))
     if feasible:
         errs = np.linalg.norm(v - np.array(refs_ball), axis=1)

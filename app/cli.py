@@ -135,6 +135,129 @@ def solvers(
     Console().print(table)
 
 
+def _parse_params(items: list[str]) -> dict[str, Any]:
+    params: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            _fail(f"--param {item!r}: expected KEY=VALUE")
+        try:
+            params[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            params[key] = raw
+    return params
+
+
+@app.command()
+def generate(
+    kind: Annotated[str, typer.Argument(help="circle, sphere, random-pair, crossing, sar-sweep")],
+    param: Annotated[
+        list[str] | None, typer.Option("--param", "-p", help="KEY=VALUE (JSON value)")
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="write here instead of stdout")] = None,
+) -> None:
+    """Write an explicit scenario file from a generator, e.g.
+    `swarmvo generate circle -p agents=64 -p radius=200 --out circle64.json`."""
+    from solver.sim.generators import generate as make
+
+    try:
+        doc = make(kind, _parse_params(param or []))
+    except ValueError as exc:
+        _fail(str(exc))
+        return
+    text = json.dumps(doc, indent=1) + "\n"
+    if out is None:
+        sys.stdout.write(text)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        typer.echo(f"wrote {out} ({len(doc['agents'])} agents)", err=True)
+
+
+@app.command()
+def run(
+    scenario: Annotated[
+        Path, typer.Argument(help="scenario file (explicit, generator, cases, sweep)")
+    ],
+    out: Annotated[
+        Path | None, typer.Option(help="run directory (default out/<file name>)")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(min=1, max=256, help="local worker processes")
+    ] = None,
+    dask: Annotated[
+        str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786")
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="continue from runs.jsonl")] = False,
+    force: Annotated[bool, typer.Option(help="discard an earlier runs.jsonl in --out")] = False,
+    plots: Annotated[bool, typer.Option(help="write PNG plots")] = True,
+) -> None:
+    """Evaluate a scenario file: runs.jsonl, summary.json and plots in the run directory."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from .batch import evaluate
+    from .scenarios import ScenarioError
+
+    target = out or Path("out") / scenario.stem
+    console = Console(stderr=True)
+    try:
+        with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console, transient=True) as bar:  # fmt: skip
+            task = bar.add_task(f"running {scenario.name}", total=None)
+
+            def tick(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+
+            summary = evaluate(scenario, target, workers=workers, dask=dask, resume=resume,
+                               force=force, plots=plots, progress=tick)  # fmt: skip
+    except ScenarioError as exc:
+        _fail(str(exc))
+        return
+    except KeyboardInterrupt:
+        _fail(
+            f"interrupted; finished runs are in {target / 'runs.jsonl'} (--resume continues)", 130
+        )
+        return
+    print_summary(summary)
+    typer.echo(f"results in {target}/ (summary.json, runs.jsonl, plots)")
+    if summary.get("failed_runs"):
+        raise typer.Exit(1)
+
+
+def _fmt(v: Any, spec: str = ".3g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return format(v, spec)
+    return str(v)
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    cols = [("runs", "runs", "d"), ("success", "success_rate", ".4g"), ("collisions", "collisions", "d"),
+            ("init. overlaps", "initial_overlaps", "d"), ("min sep.", "min_separation_ratio", ".3f"),
+            ("all reached", "all_reached_rate", ".3g"), ("makespan s", "makespan_s", ".1f"),
+            ("path ratio", "mean_path_ratio", ".3f"), ("step ms", "step_time_ms", ".3g"),
+            ("agent-step us", "agent_step_us", ".3g")]  # fmt: skip
+    rows = [("all", summary)] + [
+        (", ".join(f"{k}={v}" for k, v in g["labels"].items()), g)
+        for g in summary.get("groups", [])
+    ]
+    table = Table(title="swarmvo run")
+    table.add_column("")
+    for head, _, _ in cols:
+        table.add_column(head, justify="right")
+    for label, s in rows:
+        table.add_row(label, *(_fmt(s.get(key), spec) for _, key, spec in cols))
+    Console().print(table)
+    counts = summary.get("status_counts", {})
+    if counts:
+        Console().print("statuses: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+
+
 @bench_app.command("solvers")
 def bench_solvers(
     out: Annotated[Path, typer.Option(help="directory for JSON and Markdown results")] = Path(

@@ -536,8 +536,9 @@ def _relax(dim, N, b, k, nhard, begin, C, R, m, v, PN, Pb, Nt, bt, Ct, Rt, ones,
 
 
 @njit
-def _vo_hit(dim, v, P, V, RR, TAU, j):
-    """True when velocity v enters neighbour j's truncated VO (exact, non-linearised)."""
+def _vo_hit(dim, v, P, V, RR, TAU, j, scale):
+    """True when velocity v enters neighbour j's truncated VO (exact, non-linearised),
+    with its horizon TAU[j] scaled by ``scale``."""
     pp = 0.0
     pw = 0.0
     ww = 0.0
@@ -546,11 +547,30 @@ def _vo_hit(dim, v, P, V, RR, TAU, j):
         pp += P[j, a] * P[j, a]
         pw += P[j, a] * w
         ww += w * w
-    return vo_hit(pp, pw, ww, RR[j] * RR[j], TAU[j])
+    return vo_hit(pp, pw, ww, RR[j] * RR[j], TAU[j] * scale)
 
 
 @njit
-def _grid(dim, N, b, nlim, P, V, RR, TAU, J, C, R, m, W, T, G, v, cand):
+def _grid_horizons(dim, N, b, nlim, P, V, RR, TAU, J, C, R, m, W, T, G, v, cand, min_tau):
+    """Grid search with the full horizons, then halved ones down to min_tau (one time step).
+
+    A velocity free of collision for the next step is a better answer than a least-
+    violation one. Returns the scale of the horizons that succeeded (0 if none).
+    """
+    scale = 1.0
+    tmax = 0.0
+    for j in range(J):
+        tmax = max(tmax, TAU[j])
+    while True:
+        if _grid(dim, N, b, nlim, P, V, RR, TAU, J, C, R, m, W, T, G, v, cand, scale):
+            return scale
+        if tmax * scale <= min_tau * (1.0 + 1e-12):
+            return 0.0
+        scale = max(0.5 * scale, min_tau / tmax)
+
+
+@njit
+def _grid(dim, N, b, nlim, P, V, RR, TAU, J, C, R, m, W, T, G, v, cand, scale):
     """Nearest (weighted) candidate to T outside every truncated VO; True if one exists.
 
     Candidates: the unit-ball grid G scaled into each ball, plus the projection of T
@@ -598,7 +618,7 @@ def _grid(dim, N, b, nlim, P, V, RR, TAU, J, C, R, m, W, T, G, v, cand):
             if not inside:
                 continue
             for j in range(J):
-                if RR[j] > 0.0 and _vo_hit(dim, cand, P, V, RR, TAU, j):
+                if RR[j] > 0.0 and _vo_hit(dim, cand, P, V, RR, TAU, j, scale):
                     inside = False
                     break
             if inside:
@@ -627,14 +647,17 @@ def solve_one(dim, N, b, k, C, R, m, W, T):
 
 @njit
 def solve_batch(dim, N, b, kcount, nlim, nhard, C, R, mball, W, T, P, V, RR, TAU, jcount,
-                G, force_grid, use_grid, use_relax, out_v, out_status, out_fail):  # fmt: skip
+                G, min_tau, force_grid, use_grid, use_relax, out_v, out_status, out_fail,
+                out_scale):  # fmt: skip
     """Whole-swarm selection in one call: QP, then grid, then relaxation, then stop.
 
     Shapes: N (n, K, d), b (n, K), kcount/nlim/nhard (n,), C (n, 2, d), R (n, 2),
     mball (n,), W/T (n, d), P/V (n, J, d), RR/TAU (n, J), jcount (n,), G (g, d).
     Writes out_v (n, d), out_status (n,), out_fail (n,): the first row the QP could not
-    meet (kcount when feasible, FAIL_REGION when the balls do not meet). With force_grid
-    the grid search runs first (the ``grid`` backend).
+    meet (kcount when feasible, FAIL_REGION when the balls do not meet), and out_scale
+    (n,): the factor of the horizons a grid answer is safe for (1 = the full horizons;
+    smaller when only shortened ones, down to min_tau, left a candidate). With
+    force_grid the grid search runs first (the ``grid`` backend).
     """
     n = N.shape[0]
     K = N.shape[1]
@@ -651,8 +674,9 @@ def solve_batch(dim, N, b, kcount, nlim, nhard, C, R, mball, W, T, P, V, RR, TAU
     v = np.empty(dim)
     for i in range(n):
         k = kcount[i]
+        out_scale[i] = 1.0
         if force_grid and _grid(dim, N[i], b[i], nlim[i], P[i], V[i], RR[i], TAU[i], jcount[i],
-                                C[i], R[i], mball[i], W[i], T[i], G, v, cand):  # fmt: skip
+                                C[i], R[i], mball[i], W[i], T[i], G, v, cand, 1.0):  # fmt: skip
             out_fail[i] = k
             out_status[i] = STATUS_GRID
             for a in range(dim):
@@ -669,9 +693,14 @@ def solve_batch(dim, N, b, kcount, nlim, nhard, C, R, mball, W, T, P, V, RR, TAU
         if f != k:
             status = STATUS_STOP
             if f != FAIL_REGION:
-                if use_grid and _grid(dim, N[i], b[i], nlim[i], P[i], V[i], RR[i], TAU[i],
-                                      jcount[i], C[i], R[i], mball[i], W[i], T[i], G, v, cand):  # fmt: skip
+                scale = 0.0
+                if use_grid:
+                    scale = _grid_horizons(dim, N[i], b[i], nlim[i], P[i], V[i], RR[i], TAU[i],
+                                           jcount[i], C[i], R[i], mball[i], W[i], T[i], G, v,
+                                           cand, min_tau)  # fmt: skip
+                if scale > 0.0:
                     status = STATUS_GRID
+                    out_scale[i] = scale
                 elif use_relax and f >= nhard[i]:
                     _relax(dim, N[i], b[i], k, nhard[i], f, C[i], R[i], mball[i], v, PN, Pb,
                            Nt, bt, Ct, Rt, ones, dvec)  # fmt: skip

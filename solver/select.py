@@ -49,21 +49,30 @@ Array = NDArray[np.float64]
 ACTIVE_TOL = 1e-6
 
 
-def run_chain(
-    batch: ConstraintBatch, options: Options, *, force_grid: bool = False
-) -> tuple[Array, NDArray[np.int64], NDArray[np.int64]]:
-    """The compiled chain for every agent of ``batch``: (velocities, status codes, fail rows)."""
+@dataclass(frozen=True, eq=False)
+class ChainResult:
+    """Outcome of the compiled chain for a batch (struct of arrays)."""
+
+    velocities: Array
+    status: NDArray[np.int64]
+    fail_row: NDArray[np.int64]
+    horizon_scale: Array  # grid answers: share of the horizons they are safe for
+
+
+def run_chain(batch: ConstraintBatch, options: Options, *, force_grid: bool = False) -> ChainResult:
+    """The compiled chain for every agent of ``batch``."""
     n, d = batch.n, batch.dim
     out_v = np.empty((n, d))
     out_status = np.empty(n, dtype=np.int64)
     out_fail = np.empty(n, dtype=np.int64)
+    out_scale = np.empty(n)
     G = unit_ball_grid(d, options.grid_rings, options.grid_directions)
     K.solve_batch(
         d, batch.normals, batch.offsets, batch.count, batch.n_limits, batch.n_hard,
         batch.ball_centers, batch.ball_radii, batch.n_balls, batch.weights, batch.preferred,
         batch.vo_pos, batch.vo_vel, batch.vo_radius, batch.vo_tau, batch.vo_count, G,
-        force_grid, "grid" in options.fallback, "relaxed" in options.fallback,
-        out_v, out_status, out_fail,
+        options.time_step, force_grid, "grid" in options.fallback,
+        "relaxed" in options.fallback, out_v, out_status, out_fail, out_scale,
     )  # fmt: skip
     bad = ~np.all(np.isfinite(out_v), axis=1)
     if np.any(bad):
@@ -71,7 +80,7 @@ def run_chain(
         log.warning("non-finite answer for %d agent(s); braking", int(bad.sum()))
         out_v[bad] = brake_velocity(batch)[bad]
         out_status[bad] = K.STATUS_STOP
-    return out_v, out_status, out_fail
+    return ChainResult(out_v, out_status, out_fail, out_scale)
 
 
 def brake_velocity(batch: ConstraintBatch) -> Array:
@@ -189,10 +198,13 @@ def select_velocity(
         else:
             diag["backend_infeasible"] = f"{backend.name}: {res.message}"
     if v is None:
-        vs, codes, fails = run_chain(cs.batch, opts, force_grid=backend is None)
-        v = vs[0]
-        status = STATUS_BY_CODE[int(codes[0])]
-        fail = int(fails[0])
+        chain = run_chain(cs.batch, opts, force_grid=backend is None)
+        v = chain.velocities[0]
+        status = STATUS_BY_CODE[int(chain.status[0])]
+        fail = int(chain.fail_row[0])
+        if status == Status.GRID and chain.horizon_scale[0] < 1.0:
+            # No candidate was safe for the full horizon: this one is for a shorter one.
+            diag["grid_horizon_s"] = float(chain.horizon_scale[0] * opts.time_horizon)
         if backend is not None and backend.name != "exact" and status == Status.OPTIMAL:
             # The backend failed or found its polytope form infeasible; exact did not.
             solver_name = "exact"
@@ -338,7 +350,8 @@ def select_velocities(
     t2 = time.perf_counter()
     backend = registry.resolve(opts.solver)
     if backend is None or backend.name == "exact":
-        v, codes, fails = run_chain(batch, opts, force_grid=backend is None)
+        chain = run_chain(batch, opts, force_grid=backend is None)
+        v, codes, fails = chain.velocities, chain.status, chain.fail_row
     else:
         # Comparison path for external backends: one Python-level call per agent.
         v, codes, fails = _per_agent(batch, opts, backend)
@@ -427,7 +440,8 @@ def agent_set(batch: ConstraintBatch, i: int) -> ConstraintSet:
 def _per_agent(
     batch: ConstraintBatch, opts: Options, backend: Backend
 ) -> tuple[Array, NDArray[np.int64], NDArray[np.int64]]:
-    v, codes, fails = run_chain(batch, opts)
+    chain = run_chain(batch, opts)
+    v, codes, fails = chain.velocities, chain.status, chain.fail_row
     for i in range(batch.n):
         cs = agent_set(batch, i)
         try:

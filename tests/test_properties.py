@@ -172,5 +172,8 @@ def test_grid_answer_is_outside_every_exact_vo(sc):
     P = np.array([np.array(nb.position) - pos for nb in nbs])
     X = np.array([np.array(sel.velocity) - np.array(nb.velocity) for nb in nbs])
     Rr = np.array([agent.radius + nb.radius for nb in nbs])
-    assert not in_truncated_vo(P, X, Rr, 3.0).any()
+    # Safe for the full horizon, or for the shortened one it reports (>= one time step).
+    tau = sel.diagnostics.get("grid_horizon_s", 3.0)
+    assert opts.time_step - 1e-12 <= tau <= 3.0
+    assert not in_truncated_vo(P, X, Rr, tau).any()
     assert np.linalg.norm(sel.velocity) <= agent.max_speed + 1e-9

@@ -1,0 +1,311 @@
+"""The swarm simulator: arrays in, one vectorised velocity selection per step.
+
+Each step: preferred velocities toward the goals (arriving smoothly: the goal vector,
+scaled down to ``preferred_speed`` when longer, as in the RVO2 examples), an optional
+deadlock remedy, one kd-tree for the neighbours and the collision check, one batch
+selection (:func:`solver.select.select_velocities`), the dynamics, and the continuous
+collision check of the straight motion over the step.
+
+Deadlock remedies (symmetric scenes freeze with plain ORCA):
+
+* ``right_hand_bias`` [rad]: when a neighbour is within ``bias_distance`` ahead, the
+  preferred velocity turns right (horizontally in 3D) by this angle, plus up to a right
+  angle in proportion to how *blocked* the agent is: the share of its preferred speed it
+  has not been making, smoothed over ``block_time`` [s]. A free agent barely turns; a
+  jammed one sidesteps to its right, and straightens out again once moving. Every agent
+  turns the same way, so converging flows become a roundabout, as in the rules of the air.
+* ``perturbation`` [m/s]: a tiny random vector added to the preferred velocity each step
+  (RVO2's examples use 1e-4), drawn from the run's seed: runs stay deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from ..neighbors import find_neighbors
+from ..select import select_velocities
+from ..types import STATUS_BY_CODE, Options
+from .collisions import ContactTracker
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class SwarmSpec:
+    """One explicit scenario, as arrays.
+
+    Agents: ``positions``, ``goals`` (NaN rows: no goal, fly ``preferred_velocities``),
+    ``velocities`` (n, d); optional ``waypoints`` (n, W, d), NaN-padded, visited in order
+    (the goal is the last one), ``waypoint_count`` (n,); ``radii``, ``max_speeds``,
+    ``preferred_speeds``, ``priorities`` (n,); ``cooperative`` (n,) bool (a non-cooperative agent flies its
+    preferred velocity and does not avoid). Units m, m/s, s.
+    """
+
+    dt: float
+    max_steps: int
+    positions: Array
+    goals: Array
+    velocities: Array
+    preferred_velocities: Array
+    radii: Array
+    max_speeds: Array
+    preferred_speeds: Array
+    priorities: Array
+    cooperative: NDArray[np.bool_]
+    goal_tolerance: Array
+    obstacles: Array
+    obstacle_radii: Array
+    options: Options
+    model: str = "velocity"
+    max_acceleration: float | None = None
+    right_hand_bias: float = 0.0
+    bias_distance: float | None = None
+    block_time: float = 2.0
+    perturbation: float = 0.0
+    seed: int = 0
+    ids: tuple[str, ...] = ()
+    stop_when_arrived: bool = True
+    waypoints: Array | None = None
+    waypoint_count: NDArray[np.int64] | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.positions.shape[1])
+
+
+@dataclass
+class SimResult:
+    steps: int
+    time_s: float
+    collisions: int
+    obstacle_collisions: int
+    initial_overlaps: int
+    min_separation_ratio: float
+    all_reached: bool
+    makespan_s: float | None
+    reached: NDArray[np.bool_]
+    path_ratio: Array
+    step_times_ms: Array
+    status_counts: dict[str, int]
+    first_collision_s: float | None
+    separation_trace: Array  # per step: smallest distance / sum of radii seen that step
+    trajectory: Array | None = None  # (frames, n, d) when recorded
+    frame_times: Array | None = None
+    has_goals: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, Any]:
+        st = self.step_times_ms
+        n = int(self.reached.shape[0])
+        finite = self.path_ratio[np.isfinite(self.path_ratio)]
+        return {
+            "agents": n,
+            "steps": self.steps,
+            "time_s": self.time_s,
+            "collisions": self.collisions,
+            "obstacle_collisions": self.obstacle_collisions,
+            "initial_overlaps": self.initial_overlaps,
+            "min_separation_ratio": _finite(self.min_separation_ratio),
+            "has_goals": self.has_goals,
+            "all_reached": self.all_reached,
+            "reached": int(self.reached.sum()),
+            "makespan_s": self.makespan_s,
+            "mean_path_ratio": float(finite.mean()) if finite.size else None,
+            "first_collision_s": self.first_collision_s,
+            "step_time_ms": float(st.mean()) if st.size else 0.0,
+            "step_time_ms_p50": float(np.percentile(st, 50)) if st.size else 0.0,
+            "step_time_ms_p99": float(np.percentile(st, 99)) if st.size else 0.0,
+            "agent_step_us": float(st.mean() * 1e3 / n) if st.size and n else 0.0,
+            "status_counts": self.status_counts,
+        }
+
+
+def _finite(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)
+
+
+def preferred_toward_goals(spec: SwarmSpec, pos: Array, target: Array | None = None) -> Array:
+    """Vector to the target (default the goal), scaled to preferred_speed when longer;
+    the fixed preferred velocity for agents without a goal."""
+    g = (spec.goals if target is None else target) - pos
+    dist = np.linalg.norm(g, axis=1)
+    ps = spec.preferred_speeds
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(dist > ps, ps / np.where(dist > 0, dist, 1.0), 1.0)
+    pref = g * scale[:, None]
+    no_goal = np.isnan(spec.goals[:, 0])
+    return np.where(no_goal[:, None], spec.preferred_velocities, pref)
+
+
+def right_hand_turn(
+    pref: Array, pos: Array, idx: NDArray[np.int64], angle: Array, reach: float
+) -> Array:
+    """Turn each preferred velocity right by ``angle`` [rad] (per agent) where a
+    neighbour within ``reach`` [m] lies ahead (in the half-space the velocity points into)."""
+    valid = idx >= 0
+    j = np.where(valid, idx, 0)
+    rel = pos[j] - pos[:, None, :]
+    ahead = np.einsum("njd,nd->nj", rel, pref) > 0.0
+    near = np.linalg.norm(rel, axis=2) < reach
+    act = np.any(valid & ahead & near, axis=1)
+    if not np.any(act):
+        return pref
+    c, s = np.cos(angle[act]), np.sin(angle[act])
+    out = pref.copy()
+    x, y = pref[act, 0], pref[act, 1]
+    # Clockwise (right) rotation of the horizontal part; z (3D) is kept.
+    out[act, 0] = c * x + s * y
+    out[act, 1] = -s * x + c * y
+    return out
+
+
+def simulate(spec: SwarmSpec, record_frames: int = 0, progress: Any = None) -> SimResult:
+    """Run the scenario until every agent is at its goal at once, or max_steps.
+
+    Args:
+        spec: the scenario.
+        record_frames: keep about this many position frames (for plots); 0 for none.
+        progress: optional callable(step) called after each step.
+    """
+    opts = spec.options
+    n = spec.n
+    rng = np.random.default_rng(spec.seed)
+    pos = spec.positions.astype(float).copy()
+    vel = spec.velocities.astype(float).copy()
+    start = pos.copy()
+    path = np.zeros(n)
+    has_goal = ~np.isnan(spec.goals[:, 0])
+    tracker = ContactTracker(spec.radii, spec.obstacles, spec.obstacle_radii)
+    tracker.start(pos)
+    status_totals = np.zeros(len(STATUS_BY_CODE), dtype=np.int64)
+    step_ms: list[float] = []
+    trace: list[float] = []
+    every = max(1, spec.max_steps // record_frames) if record_frames else 0
+    frames: list[Array] = [pos.copy()] if every else []
+    frame_t: list[float] = [0.0] if every else []
+    reach = spec.bias_distance if spec.bias_distance is not None else opts.neighbor_distance
+    makespan: float | None = None
+    dv = spec.max_acceleration * spec.dt if spec.max_acceleration else None
+    blocked = np.zeros(n)  # smoothed share of preferred progress not made, in [0, 1]
+    smooth = min(1.0, spec.dt / spec.block_time) if spec.block_time > 0 else 1.0
+    steps = 0
+
+    rows = np.arange(n)
+    wp = spec.waypoints
+    last = spec.waypoint_count - 1 if wp is not None and spec.waypoint_count is not None else None
+    cur = np.zeros(n, dtype=np.int64)
+
+    def target() -> Array:
+        return spec.goals if wp is None else wp[rows, cur]
+
+    def arrived(p: Array) -> NDArray[np.bool_]:
+        at = np.linalg.norm(spec.goals - p, axis=1) <= spec.goal_tolerance
+        if last is not None:
+            at &= cur >= last
+        return np.where(has_goal, at, True)
+
+    if has_goal.any() and arrived(pos).all():
+        makespan = 0.0
+    for step in range(spec.max_steps):
+        if makespan is not None and spec.stop_when_arrived:
+            break
+        t0 = time.perf_counter()
+        tree = cKDTree(pos)
+        idx = find_neighbors(pos, opts.neighbor_distance, opts.max_neighbors, tree)
+        goal_pref = preferred_toward_goals(spec, pos, target())
+        pref = goal_pref
+        if spec.right_hand_bias:
+            angle = spec.right_hand_bias + (0.5 * math.pi - spec.right_hand_bias) * blocked
+            pref = right_hand_turn(pref, pos, idx, angle, reach)
+        if spec.perturbation:
+            pref = pref + rng.normal(scale=spec.perturbation, size=pref.shape)
+        sel = select_velocities(
+            pos, vel, pref, spec.radii, spec.max_speeds, priorities=spec.priorities,
+            cooperative=spec.cooperative, obstacles=spec.obstacles,
+            obstacle_radii=spec.obstacle_radii, options=opts, neighbors=idx,
+        )  # fmt: skip
+        new_v = np.where(spec.cooperative[:, None], sel.velocities, pref)
+        if spec.model == "acceleration" and dv is not None:
+            change = new_v - vel
+            norm = np.linalg.norm(change, axis=1, keepdims=True)
+            new_v = vel + np.where(norm > dv, change * (dv / np.where(norm > 0, norm, 1.0)), change)
+        if spec.right_hand_bias:
+            want = np.linalg.norm(goal_pref, axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                made = np.linalg.norm(new_v, axis=1) / np.where(want > 0, want, 1.0)
+            short = np.where(want > 1e-9, 1.0 - np.clip(made, 0.0, 1.0), 0.0)
+            blocked += smooth * (short - blocked)
+        status_totals += np.bincount(sel.status[spec.cooperative], minlength=len(STATUS_BY_CODE))
+        first = idx[:, 0] if idx.shape[1] else np.full(n, -1)
+        ok = first >= 0
+        nearest = (
+            float(
+                np.min(
+                    np.linalg.norm(pos[first[ok]] - pos[ok], axis=1)
+                    / (spec.radii[ok] + spec.radii[first[ok]])
+                )
+            )
+            if np.any(ok)
+            else np.inf
+        )
+        tracker.step(pos, new_v, spec.dt, step * spec.dt, nearest)
+        vel = new_v
+        disp = vel * spec.dt
+        pos = pos + disp
+        path += np.linalg.norm(disp, axis=1)
+        if last is not None:
+            # Next waypoint once within tolerance of the current one.
+            near = np.linalg.norm(target() - pos, axis=1) <= spec.goal_tolerance
+            cur = np.where(near & (cur < last), cur + 1, cur)
+        step_ms.append((time.perf_counter() - t0) * 1e3)
+        trace.append(tracker.last_ratio)
+        steps = step + 1
+        if every and steps % every == 0:
+            frames.append(pos.copy())
+            frame_t.append(steps * spec.dt)
+        if has_goal.any() and makespan is None and arrived(pos).all():
+            makespan = steps * spec.dt
+        if progress is not None:
+            progress(steps)
+    if every and (not frame_t or frame_t[-1] != steps * spec.dt):
+        frames.append(pos.copy())
+        frame_t.append(steps * spec.dt)
+    reached = arrived(pos) & has_goal
+    if wp is None:
+        straight = np.linalg.norm(spec.goals - start, axis=1)
+    else:
+        legs = np.concatenate([start[:, None, :], wp], axis=1)
+        seg = np.nan_to_num(np.linalg.norm(np.diff(legs, axis=1), axis=2))
+        straight = seg.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(has_goal & reached & (straight > 0), path / straight, np.nan)
+    return SimResult(
+        steps=steps,
+        time_s=steps * spec.dt,
+        collisions=tracker.collisions,
+        obstacle_collisions=tracker.obstacle_collisions,
+        initial_overlaps=tracker.initial_overlaps,
+        min_separation_ratio=tracker.min_ratio,
+        all_reached=makespan is not None,
+        makespan_s=makespan,
+        reached=reached,
+        path_ratio=ratio,
+        step_times_ms=np.asarray(step_ms),
+        status_counts={s.value: int(c) for s, c in zip(STATUS_BY_CODE, status_totals, strict=True)},
+        first_collision_s=tracker.first_collision_time,
+        separation_trace=np.asarray(trace),
+        has_goals=bool(has_goal.any()),
+        trajectory=np.asarray(frames) if every else None,
+        frame_times=np.asarray(frame_t) if every else None,
+    )

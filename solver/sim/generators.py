@@ -1,0 +1,291 @@
+"""Scenario generators: each returns an explicit scenario (plain JSON-able dict).
+
+Kinds: ``circle`` (2D antipodal), ``sphere`` (3D antipodal), ``random-pair`` (the source
+report's Monte-Carlo experiment), ``crossing`` (two or four perpendicular streams) and
+``sar-sweep`` (a search-and-rescue swarm: launch from one site, fly to assigned sectors,
+sweep them in lawnmower lanes, come back). Units m, m/s, s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+
+def _agent(
+    i: int, pos: Any, radius: float, max_speed: float, pref: float, **extra: Any
+) -> dict[str, Any]:
+    a: dict[str, Any] = {
+        "id": f"a{i}",
+        "position": [float(x) for x in pos],
+        "radius": radius,
+        "max_speed": max_speed,
+        "preferred_speed": pref,
+    }
+    for k, v in extra.items():
+        a[k] = [float(x) for x in v] if isinstance(v, (list, tuple, np.ndarray)) else v
+    return a
+
+
+def circle(
+    agents: int = 16,
+    radius: float | None = None,
+    agent_radius: float = 0.5,
+    max_speed: float = 2.0,
+    preferred_speed: float = 1.0,
+    gap: float = 1.0,
+    dt: float = 0.25,
+    max_steps: int | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Agents evenly on a circle, each flying to the antipodal point.
+
+    ``radius`` defaults to the smallest circle with ``gap`` [m] between neighbours (and at
+    least 10 m); a given radius is enlarged if the agents would otherwise overlap.
+    """
+    need = agents * (2.0 * agent_radius + gap) / (2.0 * math.pi)
+    R = max(radius if radius is not None else 10.0, need)
+    a = 2.0 * math.pi * np.arange(agents) / agents
+    P = np.stack([np.cos(a), np.sin(a)], axis=1) * R
+    steps = max_steps or int(math.ceil(6.0 * 2.0 * R / preferred_speed / dt)) + 100
+    return {
+        "name": f"circle-{agents}",
+        "dimension": 2,
+        "dt": dt,
+        "max_steps": steps,
+        "seed": seed,
+        "agents": [
+            _agent(i, P[i], agent_radius, max_speed, preferred_speed, goal=-P[i])
+            for i in range(agents)
+        ],
+    }
+
+
+def sphere(
+    agents: int | None = None,
+    radius: float = 100.0,
+    agent_radius: float = 1.5,
+    max_speed: float = 2.0,
+    preferred_speed: float = 1.0,
+    spacing: float = 2.5,
+    ring_step: float = 0.1,
+    dt: float = 0.125,
+    max_steps: int | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Agents on a sphere flying to the antipodal point.
+
+    Without ``agents``: RVO2-3D's Sphere layout (rings every ``ring_step`` rad of polar
+    angle, one agent per ``spacing`` m of ring; 812 agents at the defaults). With
+    ``agents``: a Fibonacci sphere of that many points, enlarged if they would overlap.
+    """
+    pts: list[Any] = []
+    if agents is None:
+        for a in np.arange(0.0, math.pi, ring_step):
+            z = radius * math.cos(a)
+            r = radius * math.sin(a)
+            count = int(math.ceil(r / spacing - 1e-12)) if r > 0 else 1
+            for i in range(count):
+                b = i * 2.0 * math.pi / (r / spacing) if r > 0 else 0.0
+                pts.append((r * math.cos(b), r * math.sin(b), z))
+        R = radius
+    else:
+        # Area per agent of about (2 r + gap)^2 keeps them apart.
+        R = max(radius, math.sqrt(agents * (2.0 * agent_radius + 1.0) ** 2 / (4.0 * math.pi)))
+        k = np.arange(agents) + 0.5
+        zz = 1.0 - 2.0 * k / agents
+        rr = np.sqrt(1.0 - zz * zz)
+        phi = math.pi * (3.0 - math.sqrt(5.0)) * k
+        pts = list(np.stack([rr * np.cos(phi), rr * np.sin(phi), zz], axis=1) * R)
+    P = np.asarray(pts, dtype=float)
+    steps = max_steps or int(math.ceil(6.0 * 2.0 * R / preferred_speed / dt)) + 100
+    return {
+        "name": f"sphere-{len(P)}",
+        "dimension": 3,
+        "dt": dt,
+        "max_steps": steps,
+        "seed": seed,
+        "agents": [
+            _agent(i, P[i], agent_radius, max_speed, preferred_speed, goal=-P[i])
+            for i in range(len(P))
+        ],
+    }
+
+
+def random_pair(
+    seed: int = 0,
+    extent: float = 10.0,
+    speed: float = 5.0,
+    agent_radius: float = 0.5,
+    steps: int = 20,
+    dt: float = 1.0,
+) -> dict[str, Any]:
+    """The report's experiment: two agents, positions uniform in +-``extent`` m,
+    velocities uniform in +-``speed`` m/s per axis, each keeping its initial velocity as
+    the preferred one, ``steps`` iterations of ``dt``. Radius 0.5 m: the report's
+    collision test was a centre distance of at most its agent size, 1 m."""
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-extent, extent, (2, 2))
+    V = rng.uniform(-speed, speed, (2, 2))
+    vmax = speed * math.sqrt(2.0)
+    return {
+        "name": f"random-pair-{seed}",
+        "dimension": 2,
+        "dt": dt,
+        "max_steps": steps,
+        "seed": seed,
+        "agents": [
+            _agent(i, P[i], agent_radius, vmax, vmax, velocity=V[i], preferred_velocity=V[i])
+            for i in range(2)
+        ],
+        "dynamics": {"stop_when_arrived": False},
+    }
+
+
+def crossing(
+    streams: int = 2,
+    agents_per_stream: int = 8,
+    spacing: float = 4.0,
+    agent_radius: float = 0.5,
+    speed: float = 1.5,
+    max_speed: float = 2.5,
+    dt: float = 0.1,
+    dimension: int = 2,
+    altitude: float = 10.0,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Two (x, y) or four (+x, +y, -x, -y) perpendicular streams through the origin."""
+    if streams not in (2, 4):
+        raise ValueError("params.streams: must be 2 or 4")
+    if dimension not in (2, 3):
+        raise ValueError("params.dimension: must be 2 or 3")
+    dirs = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][:streams]
+    agents: list[dict[str, Any]] = []
+    start = spacing * (agents_per_stream + 2)
+    for s, (dx, dy) in enumerate(dirs):
+        for k in range(agents_per_stream):
+            back = start + k * spacing
+            p = [-dx * back, -dy * back]
+            g = [dx * back, dy * back]
+            if dimension == 3:
+                p.append(altitude)
+                g.append(altitude)
+            agents.append(
+                _agent(len(agents), p, agent_radius, max_speed, speed, goal=g, group=f"stream-{s}")
+            )
+    length = 2.0 * (start + agents_per_stream * spacing)
+    return {
+        "name": f"crossing-{streams}x{agents_per_stream}",
+        "dimension": dimension,
+        "dt": dt,
+        "max_steps": int(math.ceil(4.0 * length / speed / dt)),
+        "seed": seed,
+        "agents": agents,
+    }
+
+
+def sar_sweep(
+    drones: int = 8,
+    width: float = 400.0,
+    height: float = 300.0,
+    lane_spacing: float = 40.0,
+    altitude: float = 30.0,
+    launch: tuple[float, float] = (0.0, -60.0),
+    agent_radius: float = 0.6,
+    max_speed: float = 8.0,
+    speed: float = 6.0,
+    dimension: int = 3,
+    dt: float = 0.2,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """A search-and-rescue sweep: the swarm launches from one site, climbs to
+    ``altitude`` (3D), flies to its own vertical strip of the ``width`` x ``height`` area
+    (centred on x = 0, from y = 0), sweeps it in lawnmower lanes ``lane_spacing`` apart and
+    returns to the launch site. Outbound and return legs cross the other drones' paths."""
+    if drones < 1:
+        raise ValueError("params.drones: must be at least 1")
+    if dimension not in (2, 3):
+        raise ValueError("params.dimension: must be 2 or 3")
+    strip = width / drones
+    agents = []
+    total = 0.0
+    for i in range(drones):
+        x0 = -width / 2.0 + i * strip
+        lanes = max(1, int(strip // lane_spacing))
+        xs = [x0 + (k + 0.5) * strip / lanes for k in range(lanes)]
+        # Launch pads side by side, 3 m apart, so nobody starts overlapping.
+        pad = [launch[0] + (i - (drones - 1) / 2.0) * 3.0, launch[1]]
+        wps = []
+        for k, x in enumerate(xs):
+            ys = (0.0, height) if k % 2 == 0 else (height, 0.0)
+            wps += [[x, ys[0]], [x, ys[1]]]
+        wps.append(list(pad))
+        if dimension == 3:
+            start = [*pad, 0.0]
+            wps = (
+                [[*pad, altitude]]
+                + [[*w, altitude] for w in wps[:-1]]
+                + [[*pad, altitude], [*pad, 0.0]]
+            )
+        else:
+            start = list(pad)
+        pts = [start, *wps]
+        total = max(total, sum(math.dist(a, b) for a, b in zip(pts, pts[1:], strict=False)))
+        agents.append(
+            _agent(
+                i,
+                start,
+                agent_radius,
+                max_speed,
+                speed,
+                waypoints=[list(map(float, w)) for w in wps],
+            )
+        )
+    return {
+        "name": f"sar-sweep-{drones}",
+        "dimension": dimension,
+        "dt": dt,
+        "max_steps": int(math.ceil(3.0 * total / speed / dt)),
+        "seed": seed,
+        "agents": agents,
+        "goal_tolerance": 2.0,
+    }
+
+
+GENERATORS: dict[str, Callable[..., dict[str, Any]]] = {
+    "circle": circle,
+    "sphere": sphere,
+    "random-pair": random_pair,
+    "crossing": crossing,
+    "sar-sweep": sar_sweep,
+}
+
+
+def generate(kind: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """An explicit scenario from a generator; ValueError naming the bad parameter."""
+    import inspect
+
+    if kind not in GENERATORS:
+        raise ValueError(f"generator: unknown kind {kind!r}; one of {', '.join(GENERATORS)}")
+    fn = GENERATORS[kind]
+    params = dict(params or {})
+    sig = inspect.signature(fn)
+    for name in params:
+        if name not in sig.parameters:
+            raise ValueError(
+                f"params.{name}: not a parameter of {kind} ({', '.join(sig.parameters)})"
+            )
+    for name, value in params.items():
+        default = sig.parameters[name].default
+        if isinstance(default, bool) or (value is not None and isinstance(value, bool)):
+            continue
+        if isinstance(default, (int, float)) and not isinstance(value, (int, float)):
+            raise ValueError(f"params.{name}: expected a number, got {value!r}")
+    try:
+        return fn(**params)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith("params.") else f"params: {msg}") from None
