@@ -234,24 +234,24 @@ def _fmt(v: Any, spec: str = ".3g") -> str:
 
 
 def print_summary(summary: dict[str, Any]) -> None:
+    """Metrics down, runs/sweep points across (stays narrow for any number of metrics)."""
     from rich.console import Console
     from rich.table import Table
 
-    cols = [("runs", "runs", "d"), ("success", "success_rate", ".4g"), ("collisions", "collisions", "d"),
-            ("init. overlaps", "initial_overlaps", "d"), ("min sep.", "min_separation_ratio", ".3f"),
-            ("all reached", "all_reached_rate", ".3g"), ("makespan s", "makespan_s", ".1f"),
-            ("path ratio", "mean_path_ratio", ".3f"), ("step ms", "step_time_ms", ".3g"),
-            ("agent-step us", "agent_step_us", ".3g")]  # fmt: skip
-    rows = [("all", summary)] + [
-        (", ".join(f"{k}={v}" for k, v in g["labels"].items()), g)
-        for g in summary.get("groups", [])
-    ]
+    metrics = [("runs", "runs", "d"), ("success rate", "success_rate", ".4g"),
+               ("collisions", "collisions", "d"), ("initial overlaps", "initial_overlaps", "d"),
+               ("min separation ratio", "min_separation_ratio", ".3f"),
+               ("all reached rate", "all_reached_rate", ".3g"), ("makespan (s)", "makespan_s", ".1f"),
+               ("mean path ratio", "mean_path_ratio", ".3f"), ("step time (ms)", "step_time_ms", ".3g"),
+               ("per agent-step (us)", "agent_step_us", ".3g")]  # fmt: skip
+    groups = summary.get("groups", [])[:8]
     table = Table(title="swarmvo run")
-    table.add_column("")
-    for head, _, _ in cols:
-        table.add_column(head, justify="right")
-    for label, s in rows:
-        table.add_row(label, *(_fmt(s.get(key), spec) for _, key, spec in cols))
+    table.add_column("metric")
+    table.add_column("all", justify="right")
+    for g in groups:
+        table.add_column("\n".join(f"{k}={v}" for k, v in g["labels"].items()), justify="right")
+    for head, key, spec in metrics:
+        table.add_row(head, _fmt(summary.get(key), spec), *(_fmt(g.get(key), spec) for g in groups))
     Console().print(table)
     counts = summary.get("status_counts", {})
     if counts:

@@ -26,7 +26,9 @@ def _agent(
         "preferred_speed": pref,
     }
     for k, v in extra.items():
-        a[k] = [float(x) for x in v] if isinstance(v, (list, tuple, np.ndarray)) else v
+        a[k] = (
+            np.asarray(v, dtype=float).tolist() if isinstance(v, (list, tuple, np.ndarray)) else v
+        )
     return a
 
 
@@ -87,9 +89,10 @@ def sphere(
         for a in np.arange(0.0, math.pi, ring_step):
             z = radius * math.cos(a)
             r = radius * math.sin(a)
-            count = int(math.ceil(r / spacing - 1e-12)) if r > 0 else 1
+            # RVO2-3D: `for (i = 0; i < r / 2.5; ++i)`; none at the poles' r = 0.
+            count = int(math.ceil(r / spacing - 1e-12))
             for i in range(count):
-                b = i * 2.0 * math.pi / (r / spacing) if r > 0 else 0.0
+                b = i * 2.0 * math.pi / (r / spacing)
                 pts.append((r * math.cos(b), r * math.sin(b), z))
         R = radius
     else:
