@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from ._jit import njit
 
 _TINY = 1e-12
@@ -179,22 +177,52 @@ def closest_boundary_flat(P, X, R, INV_TAU, INV_DT, TB, U, NRM):
 
 
 @njit
+def _pair_row(
+    method, d, px, py, pz, va, vp, vb0, vb1, vb2, R, al, inv_tau, inv_dt, tb0, tb1, tb2, out_n
+):
+    """One pair's half-space: writes the unit normal into out_n, returns the offset.
+
+    va, vp: the agent's current and preferred velocities (length d); vb*: the other's
+    velocity. ORCA linearises at the current velocity and moves by al * u; VO at the
+    preferred velocity by u; RVO at the preferred velocity by al * u, in the space where
+    (v - vA) / al + vA - vB is the relative velocity.
+    """
+    if method == METHOD_VO:
+        al = 1.0
+    vb = (vb0, vb1, vb2)
+    if method == METHOD_ORCA:
+        x0, x1, x2 = va[0] - vb0, va[1] - vb1, (va[2] - vb2) if d == 3 else 0.0
+        r0, r1, r2 = va[0], va[1], va[2] if d == 3 else 0.0
+    elif method == METHOD_VO:
+        x0, x1, x2 = vp[0] - vb0, vp[1] - vb1, (vp[2] - vb2) if d == 3 else 0.0
+        r0, r1, r2 = vp[0], vp[1], vp[2] if d == 3 else 0.0
+    else:
+        x0 = (vp[0] - va[0]) / al + va[0] - vb[0]
+        x1 = (vp[1] - va[1]) / al + va[1] - vb[1]
+        x2 = ((vp[2] - va[2]) / al + va[2] - vb[2]) if d == 3 else 0.0
+        r0, r1, r2 = vp[0], vp[1], vp[2] if d == 3 else 0.0
+    if d == 2:
+        ux, uy, nx, ny = _cb2(px, py, x0, x1, R, inv_tau, inv_dt, tb0, tb1)
+        out_n[0] = nx
+        out_n[1] = ny
+        return nx * (r0 + al * ux) + ny * (r1 + al * uy)
+    ux, uy, uz, nx, ny, nz = _cb3(px, py, pz, x0, x1, x2, R, inv_tau, inv_dt, tb0, tb1, tb2)
+    out_n[0] = nx
+    out_n[1] = ny
+    out_n[2] = nz
+    return nx * (r0 + al * ux) + ny * (r1 + al * uy) + nz * (r2 + al * uz)
+
+
+@njit
 def pair_rows(method, P, VA, VPREF, VB, R, ALPHA, VALID, tau, dt, TB, out_N, out_b, row0):
     """Fill rows row0 .. row0+J of (n, K) constraint arrays with the pairs' half-spaces.
 
     P, VB, TB (n, J, d): relative positions, other velocities, tie-breaks; VA, VPREF (n, d);
     R, ALPHA (n, J): combined radii and the agent's responsibility; VALID (n, J).
-    ORCA linearises at the current velocity and moves by ALPHA * u; VO at the preferred
-    velocity by u; RVO at the preferred velocity by ALPHA * u, in the space where
-    (v - vA) / ALPHA + vA - vB is the relative velocity.
     """
     n, J, d = P.shape
     inv_tau = 1.0 / tau
     inv_dt = 1.0 / dt
-    x = np.empty(3)
-    ref = np.empty(3)
-    u = np.empty(3)
-    nv = np.empty(3)
     for i in range(n):
         for j in range(J):
             r = row0 + j
@@ -203,29 +231,59 @@ def pair_rows(method, P, VA, VPREF, VB, R, ALPHA, VALID, tau, dt, TB, out_N, out
                     out_N[i, r, a] = 0.0
                 out_b[i, r] = -1.0
                 continue
-            al = 1.0 if method == METHOD_VO else ALPHA[i, j]
+            pz = P[i, j, 2] if d == 3 else 0.0
+            vb2 = VB[i, j, 2] if d == 3 else 0.0
+            tb2 = TB[i, j, 2] if d == 3 else 0.0
+            out_b[i, r] = _pair_row(method, d, P[i, j, 0], P[i, j, 1], pz, VA[i], VPREF[i],
+                                    VB[i, j, 0], VB[i, j, 1], vb2, R[i, j], ALPHA[i, j], inv_tau,
+                                    inv_dt, TB[i, j, 0], TB[i, j, 1], tb2, out_N[i, r])  # fmt: skip
+
+
+@njit
+def swarm_rows(method, pos, vel, pref, radius, prio, coop, idx, margin, tau, dt,
+               out_N, out_b, row0, vo_pos, vo_vel, vo_radius, vo_tau, vo0):  # fmt: skip
+    """Neighbour rows of a whole swarm straight from indices (no gathered copies).
+
+    idx (n, J): neighbour indices, -1 pads. Responsibility: the neighbour's priority over
+    the pair's sum for a cooperative neighbour, all of it for a non-cooperative one.
+    Coincident agents with equal velocities separate along +-x by index order. Also
+    fills the exact VO data of the grid search (vo_* from column vo0).
+    """
+    n, J = idx.shape
+    d = pos.shape[1]
+    inv_tau = 1.0 / tau
+    inv_dt = 1.0 / dt
+    for i in range(n):
+        for j in range(J):
+            r = row0 + j
+            c = vo0 + j
+            k = idx[i, j]
+            if k < 0:
+                for a in range(d):
+                    out_N[i, r, a] = 0.0
+                    vo_pos[i, c, a] = 0.0
+                    vo_vel[i, c, a] = 0.0
+                out_b[i, r] = -1.0
+                vo_radius[i, c] = 0.0
+                vo_tau[i, c] = tau
+                continue
+            R = radius[i] + radius[k] + margin
+            al = prio[k] / (prio[i] + prio[k]) if coop[k] else 1.0
+            px = pos[k, 0] - pos[i, 0]
+            py = pos[k, 1] - pos[i, 1]
+            pz = pos[k, 2] - pos[i, 2] if d == 3 else 0.0
+            vb2 = vel[k, 2] if d == 3 else 0.0
+            tb = 1.0 if i < k else -1.0
+            out_b[i, r] = _pair_row(method, d, px, py, pz, vel[i], pref[i], vel[k, 0], vel[k, 1],
+                                    vb2, R, al, inv_tau, inv_dt, tb, 0.0, 0.0, out_N[i, r])  # fmt: skip
+            vo_pos[i, c, 0] = px
+            vo_pos[i, c, 1] = py
             for a in range(d):
-                if method == METHOD_ORCA:
-                    x[a] = VA[i, a] - VB[i, j, a]
-                    ref[a] = VA[i, a]
-                elif method == METHOD_VO:
-                    x[a] = VPREF[i, a] - VB[i, j, a]
-                    ref[a] = VPREF[i, a]
-                else:
-                    x[a] = (VPREF[i, a] - VA[i, a]) / al + VA[i, a] - VB[i, j, a]
-                    ref[a] = VPREF[i, a]
-            if d == 2:
-                u[0], u[1], nv[0], nv[1] = _cb2(P[i, j, 0], P[i, j, 1], x[0], x[1], R[i, j],
-                                                inv_tau, inv_dt, TB[i, j, 0], TB[i, j, 1])  # fmt: skip
-            else:
-                u[0], u[1], u[2], nv[0], nv[1], nv[2] = _cb3(
-                    P[i, j, 0], P[i, j, 1], P[i, j, 2], x[0], x[1], x[2], R[i, j], inv_tau,
-                    inv_dt, TB[i, j, 0], TB[i, j, 1], TB[i, j, 2])  # fmt: skip
-            off = 0.0
-            for a in range(d):
-                out_N[i, r, a] = nv[a]
-                off += nv[a] * (ref[a] + al * u[a])
-            out_b[i, r] = off
+                vo_vel[i, c, a] = vel[k, a]
+            if d == 3:
+                vo_pos[i, c, 2] = pz
+            vo_radius[i, c] = R
+            vo_tau[i, c] = tau
 
 
 @njit

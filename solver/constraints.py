@@ -20,7 +20,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from ._geom_kernels import METHOD_ORCA, METHOD_RVO, METHOD_VO, pair_rows
+from ._geom_kernels import METHOD_ORCA, METHOD_RVO, METHOD_VO, pair_rows, swarm_rows
 from .types import Agent, Neighbor, Obstacle, Options
 
 Array = NDArray[np.float64]
@@ -150,22 +150,26 @@ def build_batch(
     radius: Array,
     max_speed: Array,
     priority: Array,
-    nbr_pos: Array,
-    nbr_vel: Array,
-    nbr_radius: Array,
-    nbr_priority: Array,
-    nbr_coop: NDArray[np.bool_],
-    nbr_resp: Array,
-    nbr_valid: NDArray[np.bool_],
     obs_pos: Array,
     obs_radius: Array,
     obs_valid: NDArray[np.bool_],
+    nbr_pos: Array | None = None,
+    nbr_vel: Array | None = None,
+    nbr_radius: Array | None = None,
+    nbr_priority: Array | None = None,
+    nbr_coop: NDArray[np.bool_] | None = None,
+    nbr_resp: Array | None = None,
+    nbr_valid: NDArray[np.bool_] | None = None,
     tiebreak: Array | None = None,
+    nbr_index: NDArray[np.int64] | None = None,
+    cooperative: NDArray[np.bool_] | None = None,
 ) -> ConstraintBatch:
     """Constraint arrays for n agents, each with up to J neighbours and O obstacles.
 
-    Shapes: agent arrays (n, d) or (n,); ``nbr_*`` (n, J, d) or (n, J); ``obs_*``
-    (n, O, d) or (n, O). Invalid pairs (``*_valid`` False) become padding.
+    Neighbours come either explicitly (``nbr_*``: (n, J, d) or (n, J), ``nbr_valid``
+    False for padding) or, for a swarm, as ``nbr_index`` (n, J) into the agent arrays
+    themselves (-1 pads; ``cooperative`` (n,) says who shares the avoiding). Obstacles:
+    ``obs_*`` (n, O, d) or (n, O).
     """
     if options.method not in ("orca", "vo", "rvo"):
         raise ValueError(f"options.method: {options.method!r} has no half-space form")
@@ -173,7 +177,12 @@ def build_batch(
     velocity = np.ascontiguousarray(velocity, dtype=float)
     preferred = np.ascontiguousarray(preferred, dtype=float)
     n, d = position.shape
-    J = nbr_pos.shape[1]
+    if nbr_index is not None:
+        J = nbr_index.shape[1]
+    elif nbr_pos is not None:
+        J = nbr_pos.shape[1]
+    else:
+        J = 0
     O = obs_pos.shape[1]
     L = 4 if d == 3 else 0
     K = L + O + J
@@ -215,7 +224,16 @@ def build_batch(
         vo_radius[:, :O] = np.where(obs_valid, R, 0.0)
         vo_tau[:, :O] = options.obstacle_tau
 
-    if J:
+    if J and nbr_index is not None:
+        coop = np.ones(n, dtype=bool) if cooperative is None else cooperative
+        swarm_rows(method, position, velocity, preferred, np.ascontiguousarray(radius, dtype=float),
+                   np.ascontiguousarray(priority, dtype=float), coop, np.ascontiguousarray(nbr_index),
+                   margin, options.time_horizon, dt, normals, offsets, L + O, vo_pos, vo_vel,
+                   vo_radius, vo_tau, O)  # fmt: skip
+    elif J:
+        assert nbr_pos is not None and nbr_vel is not None and nbr_radius is not None
+        assert nbr_priority is not None and nbr_coop is not None and nbr_resp is not None
+        assert nbr_valid is not None
         p = nbr_pos - position[:, None, :]
         R = radius[:, None] + nbr_radius + margin
         alpha = responsibility(priority[:, None], nbr_priority, nbr_coop, nbr_resp)

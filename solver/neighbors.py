@@ -6,6 +6,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from ._jit import njit
+
 
 def find_neighbors(
     positions: NDArray[np.float64],
@@ -31,12 +33,22 @@ def find_neighbors(
         k=k,
         distance_upper_bound=neighbor_distance if np.isfinite(neighbor_distance) else np.inf,
     )
-    idx = np.asarray(idx, dtype=np.int64).reshape(n, k)
-    missing = idx >= n
-    is_self = idx == np.arange(n)[:, None]
-    # Stable sort pushes self and missing entries behind the real neighbours.
-    order = np.argsort(is_self | missing, axis=1, kind="stable")
-    idx = np.take_along_axis(idx, order, axis=1)[:, :J]
-    bad = np.take_along_axis(is_self | missing, order, axis=1)[:, :J]
-    idx[bad] = -1
-    return idx
+    out = np.empty((n, J), dtype=np.int64)
+    _compact(np.asarray(idx, dtype=np.int64).reshape(n, k), n, out)
+    return out
+
+
+@njit
+def _compact(idx: NDArray[np.int64], n: int, out: NDArray[np.int64]) -> None:
+    """Drop each row's own index and the tree's "missing" marker (n), keep the order."""
+    rows, k = idx.shape
+    J = out.shape[1]
+    for i in range(rows):
+        c = 0
+        for j in range(k):
+            m = idx[i, j]
+            if m != i and m < n and c < J:
+                out[i, c] = m
+                c += 1
+        for j in range(c, J):
+            out[i, j] = -1

@@ -274,6 +274,10 @@ def _as_array(x: Any, shape: tuple[int, ...], name: str) -> Array:
     return a
 
 
+def _no_check(x: Any, shape: tuple[int, ...], name: str) -> Array:
+    return np.asarray(x, dtype=float)
+
+
 def select_velocities(
     positions: Any,
     velocities: Any,
@@ -287,6 +291,7 @@ def select_velocities(
     obstacle_radii: Any = None,
     options: Options | None = None,
     neighbors: NDArray[np.int64] | None = None,
+    validate: bool = True,
 ) -> SwarmSelection:
     """Safe velocities for a whole swarm in one vectorised pass.
 
@@ -298,6 +303,8 @@ def select_velocities(
         options: as for :func:`select_velocity`; ``neighbor_distance`` and
             ``max_neighbors`` drive the kd-tree search.
         neighbors: precomputed (n, J) neighbour indices (-1 pads), else searched here.
+        validate: check shapes and finiteness (the simulator, whose arrays are its own,
+            skips it on its per-step calls).
     """
     opts = options or Options()
     registry.check_name(opts.solver)
@@ -305,17 +312,18 @@ def select_velocities(
     if P.ndim != 2 or P.shape[1] not in (2, 3):
         raise ValueError(f"positions: expected shape (n, 2) or (n, 3), got {P.shape}")
     n, d = P.shape
-    P = _as_array(P, (n, d), "positions")
-    V = _as_array(velocities, (n, d), "velocities")
-    VP = _as_array(preferred, (n, d), "preferred")
-    Rr = _as_array(radii, (n,), "radii")
-    S = _as_array(max_speeds, (n,), "max_speeds")
-    if np.any(Rr <= 0):
+    check = _as_array if validate else _no_check
+    P = check(P, (n, d), "positions")
+    V = check(velocities, (n, d), "velocities")
+    VP = check(preferred, (n, d), "preferred")
+    Rr = check(radii, (n,), "radii")
+    S = check(max_speeds, (n,), "max_speeds")
+    if validate and np.any(Rr <= 0):
         raise ValueError("radii: must be positive")
-    if np.any(S <= 0):
+    if validate and np.any(S <= 0):
         raise ValueError("max_speeds: must be positive")
-    prio = np.ones(n) if priorities is None else _as_array(priorities, (n,), "priorities")
-    if np.any(prio <= 0):
+    prio = np.ones(n) if priorities is None else check(priorities, (n,), "priorities")
+    if validate and np.any(prio <= 0):
         raise ValueError("priorities: must be positive")
     coop = np.ones(n, dtype=bool) if cooperative is None else np.asarray(cooperative, dtype=bool)
     if coop.shape != (n,):
@@ -372,10 +380,8 @@ def swarm_batch(
     OR: Array,
     opts: Options,
 ) -> ConstraintBatch:
-    """Gather neighbour/obstacle pairs of every agent and build their constraints."""
+    """Constraints of every agent of a swarm from its neighbour indices."""
     n, d = P.shape
-    valid = idx >= 0
-    j = np.where(valid, idx, 0)
     O = OP.shape[0]
     if O:
         # Obstacles within reach of the time horizon at full speed (RVO2's range).
@@ -383,10 +389,6 @@ def swarm_batch(
         obs_valid = gap <= (opts.obstacle_tau * S + Rr)[:, None]
     else:
         obs_valid = np.zeros((n, 0), dtype=bool)
-    # Coincident agents with equal velocities separate along +-x by index order.
-    sign = np.where(np.arange(n)[:, None] < j, 1.0, -1.0)
-    tiebreak = np.zeros((n, idx.shape[1], d))
-    tiebreak[..., 0] = sign
     return build_batch(
         opts,
         position=P,
@@ -395,17 +397,11 @@ def swarm_batch(
         radius=Rr,
         max_speed=S,
         priority=prio,
-        nbr_pos=P[j],
-        nbr_vel=V[j],
-        nbr_radius=Rr[j],
-        nbr_priority=prio[j],
-        nbr_coop=coop[j],
-        nbr_resp=np.full(idx.shape, np.nan),
-        nbr_valid=valid,
         obs_pos=np.broadcast_to(OP, (n, O, d)),
         obs_radius=np.broadcast_to(OR, (n, O)),
         obs_valid=obs_valid,
-        tiebreak=tiebreak,
+        nbr_index=idx,
+        cooperative=coop,
     )
 
 

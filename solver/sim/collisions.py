@@ -54,8 +54,8 @@ class ContactTracker:
         self.last_ratio = np.inf
         self.first_collision_time: float | None = None
 
-    def _pairs(self, pos: Array, reach: float) -> NDArray[np.int64]:
-        tree = cKDTree(pos)
+    def _pairs(self, pos: Array, reach: float, tree: cKDTree | None = None) -> NDArray[np.int64]:
+        tree = cKDTree(pos) if tree is None else tree
         return tree.query_pairs(reach, output_type="ndarray").astype(np.int64)
 
     def start(self, pos: Array) -> None:
@@ -73,7 +73,9 @@ class ContactTracker:
             r = d[:, 1] / (self.radii + self.radii[j[:, 1]])
             self.min_ratio = min(self.min_ratio, float(r.min()))
 
-    def _contacts(self, pos: Array, vel: Array, dt: float) -> tuple[NDArray[np.int64], Array]:
+    def _contacts(
+        self, pos: Array, vel: Array, dt: float, tree: cKDTree | None = None
+    ) -> tuple[NDArray[np.int64], Array]:
         """Keys of pairs in contact during [0, dt] and every close pair's distance ratio."""
         n = self.n
         speed = np.linalg.norm(vel, axis=1)
@@ -83,7 +85,7 @@ class ContactTracker:
         ratios = []
         if n >= 2:
             # Any pair that can touch during the step starts within this distance.
-            pairs = self._pairs(pos, 2.0 * rmax + 2.0 * vmax * dt + 1e-9)
+            pairs = self._pairs(pos, 2.0 * rmax + 2.0 * vmax * dt + 1e-9, tree)
             if pairs.size:
                 i, j = pairs[:, 0], pairs[:, 1]
                 dmin, _ = segment_min_distance(pos[j] - pos[i], vel[j] - vel[i], dt)
@@ -106,14 +108,22 @@ class ContactTracker:
         r = np.concatenate(ratios) if ratios else np.zeros(0)
         return k, r
 
-    def step(self, pos: Array, vel: Array, dt: float, t0: float, nearest: float = np.inf) -> int:
+    def step(
+        self,
+        pos: Array,
+        vel: Array,
+        dt: float,
+        t0: float,
+        nearest: float = np.inf,
+        tree: cKDTree | None = None,
+    ) -> int:
         """Check the straight motion pos -> pos + vel dt; returns new collisions.
 
         ``nearest``: the smallest distance / sum of radii among nearest neighbours at the
         start of the step (known to the caller from its neighbour search); pairs that can
-        touch within the step are checked continuously.
+        touch within the step are checked continuously. ``tree``: a cKDTree of ``pos``.
         """
-        keys, ratios = self._contacts(pos, vel, dt)
+        keys, ratios = self._contacts(pos, vel, dt, tree)
         self.last_ratio = min(nearest, float(ratios.min()) if ratios.size else np.inf)
         self.min_ratio = min(self.min_ratio, self.last_ratio)
         new = np.setdiff1d(keys, self.in_contact, assume_unique=True)

@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 from ..neighbors import find_neighbors
 from ..select import select_velocities
 from ..types import STATUS_BY_CODE, Options
+from ._kernels import right_turn
 from .collisions import ContactTracker
 
 Array = NDArray[np.float64]
@@ -148,28 +149,6 @@ def preferred_toward_goals(spec: SwarmSpec, pos: Array, target: Array | None = N
     return np.where(no_goal[:, None], spec.preferred_velocities, pref)
 
 
-def right_hand_turn(
-    pref: Array, pos: Array, idx: NDArray[np.int64], angle: Array, reach: float
-) -> Array:
-    """Turn each preferred velocity right by ``angle`` [rad] (per agent) where a
-    neighbour within ``reach`` [m] lies ahead (in the half-space the velocity points into)."""
-    valid = idx >= 0
-    j = np.where(valid, idx, 0)
-    rel = pos[j] - pos[:, None, :]
-    ahead = np.einsum("njd,nd->nj", rel, pref) > 0.0
-    near = np.linalg.norm(rel, axis=2) < reach
-    act = np.any(valid & ahead & near, axis=1)
-    if not np.any(act):
-        return pref
-    c, s = np.cos(angle[act]), np.sin(angle[act])
-    out = pref.copy()
-    x, y = pref[act, 0], pref[act, 1]
-    # Clockwise (right) rotation of the horizontal part; z (3D) is kept.
-    out[act, 0] = c * x + s * y
-    out[act, 1] = -s * x + c * y
-    return out
-
-
 def simulate(spec: SwarmSpec, record_frames: int = 0, progress: Any = None) -> SimResult:
     """Run the scenario until every agent is at its goal at once, or max_steps.
 
@@ -227,13 +206,14 @@ def simulate(spec: SwarmSpec, record_frames: int = 0, progress: Any = None) -> S
         pref = goal_pref
         if spec.right_hand_bias:
             angle = spec.right_hand_bias + (0.5 * math.pi - spec.right_hand_bias) * blocked
-            pref = right_hand_turn(pref, pos, idx, angle, reach)
+            pref = pref.copy()
+            right_turn(pref, pos, idx, angle, reach)
         if spec.perturbation:
             pref = pref + rng.normal(scale=spec.perturbation, size=pref.shape)
         sel = select_velocities(
             pos, vel, pref, spec.radii, spec.max_speeds, priorities=spec.priorities,
             cooperative=spec.cooperative, obstacles=spec.obstacles,
-            obstacle_radii=spec.obstacle_radii, options=opts, neighbors=idx,
+            obstacle_radii=spec.obstacle_radii, options=opts, neighbors=idx, validate=False,
         )  # fmt: skip
         new_v = np.where(spec.cooperative[:, None], sel.velocities, pref)
         if spec.model == "acceleration" and dv is not None:
