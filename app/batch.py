@@ -69,6 +69,9 @@ def run_one(run: Run, record: bool = False) -> dict[str, Any]:
 
 
 def run_chunk(runs: list[Run], record_id: str | None = None) -> list[dict[str, Any]]:
+    from solver.sim.engine import warmup
+
+    warmup()  # compiled kernels loaded before the first run's steps are timed
     out = []
     for r in runs:
         try:

@@ -34,9 +34,12 @@ def _cb2(px, py, xx, xy, R, inv_tau, inv_dt, tbx, tby):
             ny = wy / wl
             s = R * inv_tau - wl
             return s * nx, s * ny, nx, ny
-        # Project on the legs; exactly head-on (det = 0) takes the right leg.
+        # Project on the legs. Head-on (x on the axis, det = 0 up to rounding) takes the
+        # right leg: both agents of the pair then turn to their own right. Without the
+        # tolerance, noise of 1e-16 picks the side and both may turn the same way.
         leg = math.sqrt(dsq - rsq)
-        if px * wy - py * wx > 0.0:
+        det = px * wy - py * wx
+        if det > 1e-9 * math.sqrt(dsq * (wl2 + xx * xx + xy * xy)):
             dx = (px * leg - py * R) / dsq
             dy = (px * R + py * leg) / dsq
         else:

@@ -139,3 +139,10 @@ def test_crossing_at_right_angles_2d():
     assert np.linalg.norm(u) == pytest.approx(math.hypot(1, 1) * sin_t)
     assert n @ np.array(x) == pytest.approx(-math.hypot(1, 1) * sin_t)  # n points off the axis
     assert np.linalg.norm(n) == pytest.approx(1.0)
+
+
+def test_head_on_with_rounding_noise_still_turns_right():
+    # Positions from cos/sin carry 1e-16 noise; the leg choice must not depend on it.
+    _, n_a = cb([-10.0, 6.1e-16], [-2.0, -1.2e-16], R=1.0)
+    _, n_b = cb([10.0, -6.1e-16], [2.0, 1.2e-16], R=1.0)
+    assert n_a[1] > 0.9 and n_b[1] < -0.9  # each to its own right

@@ -53,6 +53,8 @@ class ContactTracker:
         self.min_ratio = np.inf
         self.last_ratio = np.inf
         self.first_collision_time: float | None = None
+        self.initial_keys = np.zeros(0, dtype=np.int64)
+        self.episodes: dict[int, int] = {}  # pair key -> collisions
 
     def _pairs(self, pos: Array, reach: float, tree: cKDTree | None = None) -> NDArray[np.int64]:
         tree = cKDTree(pos) if tree is None else tree
@@ -62,6 +64,7 @@ class ContactTracker:
         """Record the contacts present at t = 0 (initial overlaps, not collisions)."""
         keys, ratios = self._contacts(pos, np.zeros_like(pos), 0.0)
         self.in_contact = keys
+        self.initial_keys = keys
         self.initial_overlaps = int(keys.size)
         self._nearest_ratio(pos)
         if ratios.size:
@@ -129,9 +132,25 @@ class ContactTracker:
         new = np.setdiff1d(keys, self.in_contact, assume_unique=True)
         self.in_contact = keys
         if new.size:
+            for k in new.tolist():
+                self.episodes[k] = self.episodes.get(k, 0) + 1
             obstacle = int(np.count_nonzero(new >= self.n * self.n))
             self.obstacle_collisions += obstacle
             self.collisions += int(new.size)
             if self.first_collision_time is None:
                 self.first_collision_time = t0
         return int(new.size)
+
+    def worst_pairs(self, ids: tuple[str, ...] = (), top: int = 5) -> list[dict[str, object]]:
+        """The pairs with the most collisions: ids, count, and whether they started overlapping."""
+        n = self.n
+        name = (lambda i: ids[i]) if len(ids) == n else str  # noqa: E731
+        out: list[dict[str, object]] = []
+        for key, count in sorted(self.episodes.items(), key=lambda kv: -kv[1])[:top]:
+            if key < n * n:
+                pair = [name(key // n), name(key % n)]
+            else:
+                rest = key - n * n
+                pair = [name(rest // len(self.obstacles)), f"obstacle:{rest % len(self.obstacles)}"]
+            out.append({"pair": pair, "collisions": count, "initially_overlapping": bool(np.isin(key, self.initial_keys))})
+        return out

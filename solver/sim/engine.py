@@ -129,6 +129,7 @@ class SimResult:
             "step_time_ms_p99": float(np.percentile(st, 99)) if st.size else 0.0,
             "agent_step_us": float(st.mean() * 1e3 / n) if st.size and n else 0.0,
             "status_counts": self.status_counts,
+            "worst_pairs": self.extra.get("worst_pairs", []),
         }
 
 
@@ -286,6 +287,34 @@ def simulate(spec: SwarmSpec, record_frames: int = 0, progress: Any = None) -> S
         first_collision_s=tracker.first_collision_time,
         separation_trace=np.asarray(trace),
         has_goals=bool(has_goal.any()),
+        extra={"worst_pairs": tracker.worst_pairs(spec.ids)},
         trajectory=np.asarray(frames) if every else None,
         frame_times=np.asarray(frame_t) if every else None,
     )
+
+
+_WARM = False
+
+
+def warmup() -> None:
+    """Load every compiled kernel a simulation uses (once per process), so that no run's
+    step times include it: a few steps of a tiny 2D and 3D scene, with an obstacle."""
+    global _WARM
+    if _WARM:
+        return
+    from ..select import warmup as warm_select
+
+    warm_select()
+    for d in (2, 3):
+        P = np.zeros((3, d))
+        P[:, 0] = (-2.0, 2.0, 0.0)
+        P[2, 1] = 1.5
+        spec = SwarmSpec(
+            dt=0.1, max_steps=3, positions=P, goals=-P, velocities=np.zeros_like(P),
+            preferred_velocities=np.zeros_like(P), radii=np.full(3, 0.4), max_speeds=np.ones(3),
+            preferred_speeds=np.ones(3), priorities=np.ones(3), cooperative=np.ones(3, dtype=bool),
+            goal_tolerance=np.full(3, 0.4), obstacles=np.full((1, d), 5.0), obstacle_radii=np.ones(1),
+            options=Options(time_step=0.1), right_hand_bias=0.1,
+        )  # fmt: skip
+        simulate(spec)
+    _WARM = True
