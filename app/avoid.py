@@ -50,17 +50,22 @@ def answer(req: AvoidRequest) -> dict[str, Any]:
     except Exception as exc:
         # A defect, not the input's fault: answer the safe behaviour and say why.
         log.exception("selection failed; answering stop")
-        return {
-            "velocity": [0.0] * agent.dim,
-            "status": "stop",
-            "solver": "none",
-            "method": options.method,
-            "solve_time_us": 0.0,
-            "n_constraints": 0,
-            "active": [],
-            "min_time_to_collision": None,
-            "diagnostics": {"error": f"internal error ({type(exc).__name__}); hover"},
-        }
+        return stop_answer(agent.dim, options.method, exc)
+
+
+def stop_answer(dim: int, method: str, exc: BaseException) -> dict[str, Any]:
+    """Hover, for when the selection itself failed (logged by the caller)."""
+    return {
+        "velocity": [0.0] * dim,
+        "status": "stop",
+        "solver": "none",
+        "method": method,
+        "solve_time_us": 0.0,
+        "n_constraints": 0,
+        "active": [],
+        "min_time_to_collision": None,
+        "diagnostics": {"error": f"internal error ({type(exc).__name__}); hover"},
+    }
 
 
 def avoid(data: Any, max_neighbors: int = MAX_NEIGHBORS) -> dict[str, Any]:

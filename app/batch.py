@@ -254,15 +254,23 @@ def _execute(
                 for fut in finished:
                     yield from fut.result()
                 if should_stop is not None and should_stop():
-                    for fut in pending:
-                        fut.cancel()
-                    pool.shutdown(wait=False, cancel_futures=True)
+                    _stop_pool(pool, pending)
                     return
         except BaseException:
-            for fut in pending:
-                fut.cancel()
-            pool.shutdown(wait=False, cancel_futures=True)
+            _stop_pool(pool, pending)
             raise
+
+
+def _stop_pool(pool: ProcessPoolExecutor, pending: set[Future[Any]]) -> None:
+    """Cancel what has not started and terminate the workers running the rest."""
+    for fut in pending:
+        fut.cancel()
+    # The executor has no public way to stop running tasks (before Python 3.14).
+    procs = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
 
 
 def _execute_dask(

@@ -260,9 +260,13 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 @app.command("reproduce-report")
 def reproduce_report(
-    pairs: Annotated[int, typer.Option(min=10, max=1_000_000, help="random pairs per method")] = 10000,
+    pairs: Annotated[
+        int, typer.Option(min=10, max=1_000_000, help="random pairs per method")
+    ] = 10000,
     out: Annotated[Path, typer.Option(help="raw results")] = Path("out/reproduce"),
-    doc: Annotated[Path, typer.Option(help="the Markdown written")] = Path("docs/report-reproduction.md"),
+    doc: Annotated[Path, typer.Option(help="the Markdown written")] = Path(
+        "docs/report-reproduction.md"
+    ),
     workers: Annotated[int | None, typer.Option(min=1, max=256)] = None,
 ) -> None:
     """Run the source report's three experiments with every method; write the table."""

@@ -1,7 +1,8 @@
 """The FastAPI service: ``create_app()`` builds it from :class:`Settings`.
 
-Routes are thin: validation in :mod:`app.schemas`, decisions in :mod:`app.avoid`,
-errors mapped to HTTP in one place (:func:`_install_error_handlers`).
+Routes live in :mod:`app.api` (one router per resource), validation in
+:mod:`app.schemas`, decisions in :mod:`app.avoid`; errors map to HTTP in one place
+(:func:`_install_error_handlers`).
 """
 
 from __future__ import annotations
@@ -16,17 +17,20 @@ from typing import Any
 from fastapi import Depends, FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from solver.backends import registry
 from solver.select import warmup
 
 from . import __version__
-from .avoid import BadRequest, answer
-from .schemas import AvoidRequest, AvoidResponse
+from .api import avoid_router, jobs_router, system_router
+from .avoid import BadRequest
+from .jobs import JobRunner, JobStore
+from .metrics import Metrics, RequestMetrics
 from .settings import Settings
 
 log = logging.getLogger(__name__)
+
+OPEN_PATHS = ("/healthz",)
 
 
 class BodyLimit:
@@ -50,15 +54,13 @@ class BodyLimit:
                     await _send_json(send, 413, {"detail": f"body: larger than {self.limit} bytes"})
                     return
         seen = 0
-        too_big = False
 
         async def limited_receive() -> Any:
-            nonlocal seen, too_big
+            nonlocal seen
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.limit:
-                    too_big = True
                     raise _TooLarge()
             return message
 
@@ -87,77 +89,83 @@ async def _send_json(send: Any, status: int, body: dict[str, Any]) -> None:
     await send({"type": "http.response.body", "body": data})
 
 
+def _field_message(exc: RequestValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        if err.get("type") == "json_invalid":
+            parts.append(
+                f"body: not valid JSON ({err.get('ctx', {}).get('error', 'decode error')})"
+            )
+            continue
+        loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body") or "body"
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if not msg.startswith(loc) else msg)
+    return "; ".join(parts) or "invalid body"
+
+
 def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
-        parts = []
-        for err in exc.errors():
-            loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body") or "body"
-            msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-            parts.append(f"{loc}: {msg}" if loc and not msg.startswith(loc) else msg)
-        return JSONResponse(status_code=422, content={"detail": "; ".join(parts) or "invalid body"})
+        return JSONResponse(status_code=422, content={"detail": _field_message(exc)})
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400:
+            # Starlette's "error parsing the body" (e.g. not UTF-8): an invalid body.
+            return JSONResponse(status_code=422, content={"detail": f"body: {exc.detail}"})
+        return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail},
+                            headers=getattr(exc, "headers", None))  # fmt: skip
 
     @app.exception_handler(BadRequest)
     async def _bad(_: Request, exc: BadRequest) -> JSONResponse:
         return JSONResponse(status_code=exc.status_code, content={"detail": str(exc)})
 
-    @app.exception_handler(ValidationError)
-    async def _pyd(_: Request, exc: ValidationError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": str(exc)})
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        # Never a traceback to the client; this is a defect and is logged as one.
+        log.exception("unhandled error on %s", request.url.path)
+        return JSONResponse(status_code=500, content={"detail": "internal error (logged)"})
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     cfg = settings or Settings()
+    store = JobStore(cfg.data_dir)
+    runner = JobRunner(store, cfg.workers, cfg.dask)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         warmup()  # load the compiled kernels before the first request
-        yield
+        runner.start()
+        try:
+            yield
+        finally:
+            runner.stop()
+
+    def require_token(request: Request) -> None:
+        if not cfg.token or request.url.path in OPEN_PATHS:
+            return
+        scheme, _, value = request.headers.get("authorization", "").partition(" ")
+        if scheme.lower() != "bearer" or not secrets.compare_digest(
+            value.encode(), cfg.token.encode()
+        ):
+            raise HTTPException(status_code=401, detail="authorization: bearer token required",
+                                headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
 
     app = FastAPI(
         title="swarmvo",
         version=__version__,
         description="Collision-avoidance velocity selection for drone swarms.",
         lifespan=lifespan,
+        dependencies=[Depends(require_token)],
     )
     app.state.settings = cfg
+    app.state.store = store
+    app.state.runner = runner
+    app.state.metrics = Metrics(store.counts)
     app.add_middleware(BodyLimit, limit=cfg.max_body_bytes)
+    app.add_middleware(RequestMetrics, metrics=app.state.metrics)
     _install_error_handlers(app)
-
-    def require_token(request: Request) -> None:
-        if not cfg.token:
-            return
-        header = request.headers.get("authorization", "")
-        scheme, _, value = header.partition(" ")
-        if scheme.lower() != "bearer" or not secrets.compare_digest(value, cfg.token):
-            raise HTTPException(status_code=401, detail="authorization: bearer token required",
-                                headers={"WWW-Authenticate": "Bearer"})  # fmt: skip
-
-    auth = [Depends(require_token)]
-
-    @app.post(
-        "/avoid",
-        response_model=AvoidResponse,
-        dependencies=auth,
-        summary="A safe velocity for one agent",
-        responses={413: {"description": "body or neighbour list too large"},
-                   422: {"description": "invalid input; the message names the field"}},
-    )  # fmt: skip
-    async def avoid(req: AvoidRequest) -> dict[str, Any]:
-        if len(req.neighbors) + len(req.obstacles) > cfg.max_neighbors:
-            raise BadRequest(
-                f"neighbors: {len(req.neighbors) + len(req.obstacles)} neighbours and obstacles "
-                f"exceed the limit of {cfg.max_neighbors}",
-                status_code=413,
-            )
-        return answer(req)
-
-    @app.get("/solvers", dependencies=auth, summary="Backends, availability and capabilities")
-    async def solvers() -> list[dict[str, Any]]:
-        return registry.describe()
-
-    @app.get("/healthz", summary="Liveness")
-    async def healthz() -> dict[str, str]:
-        return {"status": "ok", "version": __version__}
-
+    app.include_router(avoid_router)
+    app.include_router(jobs_router)
+    app.include_router(system_router)
     return app

@@ -82,8 +82,11 @@ def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) ->
         "deterministic). The report gives this only as a falling curve (Figure 6.20), without "
         "numbers in its text; success here is the share of runs without any collision.",
         "",
-        "| agents | " + " | ".join(f"`{m}` success" for m in ("report", "vo", "orca"))
-        + " | " + " | ".join(f"`{m}` min separation" for m in ("report", "vo", "orca")) + " |",
+        "| agents | "
+        + " | ".join(f"`{m}` success" for m in ("report", "vo", "orca"))
+        + " | "
+        + " | ".join(f"`{m}` min separation" for m in ("report", "vo", "orca"))
+        + " |",
         "|---:|" + "---:|" * 6,
     ]
     groups = circ.get("groups", [])
@@ -92,8 +95,14 @@ def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) ->
         table.setdefault(g["labels"]["params.agents"], {})[g["labels"]["avoidance.method"]] = g
     for n_agents in sorted(table):
         row = table[n_agents]
-        succ = [f"{100 * row[m]['success_rate']:.0f} %" if m in row else "—" for m in ("report", "vo", "orca")]
-        sep = [f"{row[m]['min_separation_ratio']:.2f}" if m in row else "—" for m in ("report", "vo", "orca")]
+        succ = [
+            f"{100 * row[m]['success_rate']:.0f} %" if m in row else "—"
+            for m in ("report", "vo", "orca")
+        ]
+        sep = [
+            f"{row[m]['min_separation_ratio']:.2f}" if m in row else "—"
+            for m in ("report", "vo", "orca")
+        ]
         lines.append(f"| {n_agents} | " + " | ".join(succ) + " | " + " | ".join(sep) + " |")
     lines += [
         "",
@@ -116,7 +125,9 @@ def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) ->
             f"| {n_agents} | {rep['step_time_ms']:.3f} |" if rep else f"| {n_agents} | — |"
         )
         lines[-1] += f" {orc['step_time_ms']:.3f} |" if orc else " — |"
-        lines[-1] += f" {sg['step_time_ms']:.3f} | {sg['agent_step_us']:.2f} |" if sg else " — | — |"
+        lines[-1] += (
+            f" {sg['step_time_ms']:.3f} | {sg['agent_step_us']:.2f} |" if sg else " — | — |"
+        )
     lines += [
         "",
         f"Random pairs: {rp['runs']} runs in {rp['wall_s']:.0f} s wall time. "
@@ -126,4 +137,3 @@ def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) ->
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(lines))
     return doc
-

@@ -156,8 +156,15 @@ def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Obstacle],
         for nb in req.neighbors
     ]
     obstacles = [Obstacle(position=tuple(ob.position), radius=ob.radius) for ob in req.obstacles]
-    o = req.options
-    options = Options(
+    return agent, neighbors, obstacles, to_options(req.options)
+
+
+def to_options(o: OptionsIn) -> Options:
+    """Solver options from request options (swarm options carry the neighbour search)."""
+    extra: dict[str, Any] = {}
+    if isinstance(o, SwarmOptionsIn):
+        extra = {"neighbor_distance": o.neighbor_distance, "max_neighbors": o.max_neighbors}
+    return Options(
         method=o.method,
         solver=o.solver,
         time_horizon=o.time_horizon,
@@ -175,8 +182,8 @@ def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Obstacle],
         report_radius_factor=o.report_radius_factor,
         report_extension=o.report_extension,
         report_grid_step=o.report_grid_step,
+        **extra,
     )
-    return agent, neighbors, obstacles, options
 
 
 def format_validation_error(exc: ValidationError) -> str:
@@ -192,3 +199,126 @@ def format_validation_error(exc: ValidationError) -> str:
 
 def response_of(sel: Selection) -> dict[str, Any]:
     return sel.to_dict()
+
+
+class SwarmAgentIn(_Model):
+    id: str | int
+    position: Vec
+    velocity: Vec | None = None
+    preferred_velocity: Vec
+    radius: PosFloat
+    max_speed: PosFloat
+    cooperative: bool = True
+    priority: PosFloat = 1.0
+
+
+class SwarmOptionsIn(OptionsIn):
+    neighbor_distance: PosFloat = Field(15.0, description="[m]")
+    max_neighbors: Annotated[int, Field(ge=0, le=100)] = 10
+
+
+class AvoidBatchRequest(_Model):
+    agents: Annotated[list[SwarmAgentIn], Field(min_length=1)]
+    obstacles: list[ObstacleIn] = Field(default_factory=list)
+    options: SwarmOptionsIn = Field(default_factory=SwarmOptionsIn)
+
+    @model_validator(mode="after")
+    def _one_dimension(self) -> AvoidBatchRequest:
+        d = len(self.agents[0].position)
+        seen: set[str] = set()
+        for i, a in enumerate(self.agents):
+            if str(a.id) in seen:
+                raise ValueError(f"agents.{i}.id: duplicate id {a.id!r}")
+            seen.add(str(a.id))
+            for name, vec in (("position", a.position), ("velocity", a.velocity),
+                              ("preferred_velocity", a.preferred_velocity)):  # fmt: skip
+                if vec is not None and len(vec) != d:
+                    raise ValueError(
+                        f"agents.{i}.{name}: has {len(vec)} components but agents.0.position has {d}"
+                    )
+        for i, ob in enumerate(self.obstacles):
+            if len(ob.position) != d:
+                raise ValueError(
+                    f"obstacles.{i}.position: has {len(ob.position)} components but agents.0.position has {d}"
+                )
+        if self.options.weights is not None and len(self.options.weights) != d:
+            raise ValueError(
+                f"options.weights: has {len(self.options.weights)} components, agents are {d}D"
+            )
+        if self.options.method == "report":
+            pass
+        return self
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "agents": [
+                        {
+                            "id": "a",
+                            "position": [0, 0],
+                            "velocity": [1, 0],
+                            "preferred_velocity": [1, 0],
+                            "radius": 0.5,
+                            "max_speed": 2,
+                        },
+                        {
+                            "id": "b",
+                            "position": [5, 0],
+                            "velocity": [-1, 0],
+                            "preferred_velocity": [-1, 0],
+                            "radius": 0.5,
+                            "max_speed": 2,
+                        },
+                    ],
+                    "options": {
+                        "time_horizon": 5.0,
+                        "neighbor_distance": 15.0,
+                        "max_neighbors": 10,
+                    },
+                }
+            ]
+        },
+    )
+
+
+class SwarmAnswer(BaseModel):
+    id: str | int
+    velocity: list[float]
+    status: Literal["optimal", "grid", "relaxed", "stop"]
+
+
+class AvoidBatchResponse(BaseModel):
+    answers: list[SwarmAnswer]
+    status_counts: dict[str, int]
+    solver: str
+    method: str
+    solve_time_us: float = Field(description="whole swarm: neighbours, constraints, solve")
+    neighbor_us: float
+    build_us: float
+
+
+class JobLinks(BaseModel):
+    self: str
+    files: dict[str, str]
+
+
+class JobOut(BaseModel):
+    id: str
+    state: Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
+    name: str | None = None
+    created: float
+    started: float | None = None
+    finished: float | None = None
+    progress: dict[str, int]
+    summary: dict[str, Any] | None = None
+    error: str | None = None
+    links: JobLinks
+
+
+class JobAccepted(BaseModel):
+    id: str
+    state: str
+    runs: int
+    url: str

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Literal
+
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class Settings(BaseSettings):
-    """Environment variables: ``SWARMVO_HOST``, ``SWARMVO_PORT``, ``SWARMVO_TOKEN``,
-    ``SWARMVO_MAX_BODY_BYTES``, ``SWARMVO_MAX_NEIGHBORS``."""
+    """Every field is read from ``SWARMVO_<NAME>`` (e.g. ``SWARMVO_TOKEN``)."""
 
     model_config = SettingsConfigDict(env_prefix="SWARMVO_", extra="ignore")
 
@@ -17,3 +19,16 @@ class Settings(BaseSettings):
     token: str | None = Field(None, description="bearer token required on all but /healthz")
     max_body_bytes: int = Field(1_000_000, ge=1024, description="larger bodies get 413")
     max_neighbors: int = Field(1000, ge=1, description="neighbours + obstacles per /avoid")
+    max_agents: int = Field(10000, ge=1, description="agents per /avoid/batch")
+    max_job_runs: int = Field(100000, ge=1, description="runs per scenario job")
+    max_job_agent_steps: float = Field(1e10, gt=0, description="agents x steps over a job's runs")
+    time_budget_ms: float = Field(50.0, gt=0, description="external solvers: answer by then")
+    default_method: Literal["orca", "vo", "rvo", "report"] = Field(
+        "orca", description="when a request names none"
+    )
+    default_solver: str = Field("auto", description="when a request names none")
+    data_dir: Path = Field(Path("data"), description="job store (SQLite) and job files")
+    workers: int | None = Field(None, ge=1, description="worker processes per job (default: cores)")
+    dask: str | None = Field(
+        None, description="Dask scheduler address for jobs, e.g. tcp://host:8786"
+    )

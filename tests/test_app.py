@@ -25,8 +25,9 @@ REQ = {
 
 
 @pytest.fixture(scope="module")
-def client():
-    return TestClient(create_app(Settings(max_body_bytes=200_000, max_neighbors=500)))
+def client(tmp_path_factory):
+    return TestClient(create_app(Settings(max_body_bytes=200_000, max_neighbors=500,
+                                          data_dir=tmp_path_factory.mktemp("data"))))  # fmt: skip
 
 
 def test_avoid_answers(client):
@@ -100,8 +101,8 @@ def test_solvers_and_health(client):
     assert {"exact", "grid", "auto"} <= names
 
 
-def test_bearer_token():
-    c = TestClient(create_app(Settings(token="s3cret")))
+def test_bearer_token(tmp_path):
+    c = TestClient(create_app(Settings(token="s3cret", data_dir=tmp_path)))
     assert c.post("/avoid", json=REQ).status_code == 401
     assert c.post("/avoid", json=REQ, headers={"Authorization": "Bearer wrong"}).status_code == 401
     assert c.post("/avoid", json=REQ, headers={"Authorization": "Bearer s3cret"}).status_code == 200

@@ -152,5 +152,11 @@ class ContactTracker:
             else:
                 rest = key - n * n
                 pair = [name(rest // len(self.obstacles)), f"obstacle:{rest % len(self.obstacles)}"]
-            out.append({"pair": pair, "collisions": count, "initially_overlapping": bool(np.isin(key, self.initial_keys))})
+            out.append(
+                {
+                    "pair": pair,
+                    "collisions": count,
+                    "initially_overlapping": bool(np.isin(key, self.initial_keys)),
+                }
+            )
         return out

@@ -267,6 +267,28 @@ GENERATORS: dict[str, Callable[..., dict[str, Any]]] = {
 }
 
 
+#: Largest scene a generator builds (agents); checked before anything is allocated.
+MAX_GENERATED_AGENTS = 100_000
+
+
+def _expected_agents(kind: str, p: dict[str, Any], defaults: dict[str, Any]) -> float:
+    get = lambda k: p.get(k, defaults[k])  # noqa: E731
+    if kind == "circle":
+        return float(get("agents"))
+    if kind == "sphere":
+        if get("agents") is not None:
+            return float(get("agents"))
+        step, spacing = float(get("ring_step")), float(get("spacing"))
+        if step <= 0 or spacing <= 0:
+            raise ValueError("params.ring_step: ring_step and spacing must be positive")
+        return (math.pi / step + 1.0) * (float(get("radius")) / spacing + 1.0)
+    if kind == "crossing":
+        return float(get("streams")) * float(get("agents_per_stream"))
+    if kind == "sar-sweep":
+        return float(get("drones"))
+    return 2.0
+
+
 def generate(kind: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
     """An explicit scenario from a generator; ValueError naming the bad parameter."""
     import inspect
@@ -287,6 +309,14 @@ def generate(kind: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
             continue
         if isinstance(default, (int, float)) and not isinstance(value, (int, float)):
             raise ValueError(f"params.{name}: expected a number, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"params.{name}: must be finite")
+    defaults = {k: v.default for k, v in sig.parameters.items()}
+    count = _expected_agents(kind, params, defaults)
+    if not count <= MAX_GENERATED_AGENTS:
+        raise ValueError(
+            f"params: {kind} would have about {count:.3g} agents, over {MAX_GENERATED_AGENTS}"
+        )
     try:
         return fn(**params)
     except (TypeError, ValueError) as exc:

@@ -1,0 +1,84 @@
+"""Prometheus metrics of the service (its own registry: one per app)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client.core import GaugeMetricFamily
+
+LATENCY_BUCKETS = (
+    0.0001,
+    0.00025,
+    0.0005,
+    0.001,
+    0.002,
+    0.005,
+    0.01,
+    0.025,
+    0.05,
+    0.1,
+    0.5,
+    1.0,
+    5.0,
+)
+SOLVE_BUCKETS = (5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 5e-3, 1e-2, 0.1, 1.0)
+
+
+class Metrics:
+    def __init__(self, job_counts: Callable[[], dict[str, int]] | None = None) -> None:
+        self.registry = CollectorRegistry()
+        self.requests = Counter("swarmvo_requests_total", "HTTP requests", ["route", "method", "code"],
+                                registry=self.registry)  # fmt: skip
+        self.latency = Histogram("swarmvo_request_seconds", "HTTP request latency", ["route"],
+                                 buckets=LATENCY_BUCKETS, registry=self.registry)  # fmt: skip
+        self.answers = Counter("swarmvo_answers_total", "velocity answers by status", ["status"],
+                               registry=self.registry)  # fmt: skip
+        self.solve = Histogram("swarmvo_solve_seconds", "selection time of one /avoid answer",
+                               buckets=SOLVE_BUCKETS, registry=self.registry)  # fmt: skip
+        if job_counts is not None:
+            self.registry.register(_JobCollector(job_counts))
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
+
+
+class _JobCollector:
+    def __init__(self, counts: Callable[[], dict[str, int]]) -> None:
+        self.counts = counts
+
+    def collect(self) -> Any:
+        g = GaugeMetricFamily("swarmvo_jobs", "scenario jobs by state", labels=["state"])
+        for state, n in self.counts().items():
+            g.add_metric([state], n)
+        yield g
+
+
+class RequestMetrics:
+    """ASGI middleware: count and time every request by its route template."""
+
+    def __init__(self, app: Any, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        code = [500]
+
+        async def send_wrapper(message: Any) -> None:
+            if message["type"] == "http.response.start":
+                code[0] = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            route = scope.get("route")
+            path = getattr(route, "path", None) or "unmatched"
+            self.metrics.requests.labels(path, scope.get("method", ""), str(code[0])).inc()
+            self.metrics.latency.labels(path).observe(time.perf_counter() - t0)
