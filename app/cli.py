@@ -297,6 +297,36 @@ def bench_solvers(
         _fail(str(exc))
 
 
+@bench_app.command("swarm")
+def bench_swarm(
+    out: Annotated[Path, typer.Option(help="directory for JSON and Markdown results")] = Path(
+        "benchmarks/results"
+    ),
+    repeat: Annotated[int, typer.Option(min=1, max=100)] = 5,
+) -> None:
+    """One swarm step, vectorised, against a naive per-agent loop (2D and 3D)."""
+    from .bench_swarm import run as bench
+
+    bench(out=out, repeat=repeat)
+
+
+@bench_app.command("http")
+def bench_http(
+    out: Annotated[Path, typer.Option(help="directory for JSON and Markdown results")] = Path(
+        "benchmarks/results"
+    ),
+    seconds: Annotated[float, typer.Option(min=0.5, max=600, help="throughput phase length")] = 5.0,
+    threads: Annotated[int, typer.Option(min=1, max=64, help="client threads")] = 8,
+    requests: Annotated[
+        int, typer.Option(min=10, max=1_000_000, help="sequential /avoid requests")
+    ] = 3000,
+) -> None:
+    """The service under load on loopback: /avoid latency and throughput, /avoid/batch."""
+    from .bench_http import run as bench
+
+    bench(out=out, seconds=seconds, threads=threads, requests=requests)
+
+
 def main() -> None:
     app()
 

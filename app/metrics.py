@@ -73,6 +73,11 @@ class RequestMetrics:
         async def send_wrapper(message: Any) -> None:
             if message["type"] == "http.response.start":
                 code[0] = message["status"]
+                # Server-side time up to the response start (W3C Server-Timing) [ms].
+                dur = (time.perf_counter() - t0) * 1e3
+                headers = list(message.get("headers", ()))
+                headers.append((b"server-timing", f"app;dur={dur:.3f}".encode()))
+                message = {**message, "headers": headers}
             await send(message)
 
         try:

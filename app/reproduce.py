@@ -58,9 +58,14 @@ def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) ->
         "distance below 1 m). Collisions are checked continuously along each step, not only at "
         "the samples as the report did.",
         "",
-        "| method | success (collision-free runs) | runs with a collision | spawned overlapping | success counting spawn overlaps as the report did |",
-        "|---|---:|---:|---:|---:|",
-        f"| report's own figure | — | 7 | (the 7 were spawn grazes) | {100 * REPORT_PAIRS_SUCCESS:.2f} % |",
+        "Every method sees the same 10,000 pairs (common random numbers). Two agents placed "
+        "uniformly in a 20 m square start closer than 1 m with probability about π/400 ≈ "
+        "0.79 %; the report found 7 such spawn grazes in 10,000 (0.07 %), which suggests its "
+        "positions were not drawn quite that way.",
+        "",
+        "| method | success (collision-free runs, continuous check) | runs with a collision | of which also seen at the samples | spawned overlapping | success as the report counted (samples only, spawn overlaps as failures) |",
+        "|---|---:|---:|---:|---:|---:|",
+        f"| report's own figure | — | — | 7 | (the 7 were spawn grazes) | {100 * REPORT_PAIRS_SUCCESS:.2f} % |",
     ]
     for m in ("report", "vo", "orca"):
         rs = by_method.get(m, [])
@@ -68,10 +73,13 @@ def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) ->
             continue
         n = len(rs)
         coll = sum(1 for r in rs if r["collisions"] > 0)
+        seen = sum(1 for r in rs if r.get("sampled_collisions", 0) > 0)
         spawn = sum(1 for r in rs if r["initial_overlaps"] > 0)
-        either = sum(1 for r in rs if r["collisions"] > 0 or r["initial_overlaps"] > 0)
+        as_report = sum(
+            1 for r in rs if r.get("sampled_collisions", 0) > 0 or r["initial_overlaps"] > 0
+        )
         lines.append(
-            f"| `{m}` | {100 * (n - coll) / n:.2f} % | {coll} | {spawn} | {100 * (n - either) / n:.2f} % |"
+            f"| `{m}` | {100 * (n - coll) / n:.2f} % | {coll} | {seen} | {spawn} | {100 * (n - as_report) / n:.2f} % |"
         )
     lines += [
         "",

@@ -6,7 +6,7 @@ top-level keys (dicts such as ``avoidance`` merged key by key). A scenario is ei
 explicit (``agents``) or a generator (``{"generator": "circle", "params": {...}}``, plus
 any explicit keys to override, e.g. ``avoidance``). ``sweep`` maps dotted keys to lists
 of values (``{"params.agents": [2, 4], "avoidance.method": ["vo", "orca"]}``: every
-combination is a run); ``count`` repeats a run with seeds derived from ``seed``.
+combination is a run); ``count`` repeats a run with seeds derived from ``seed`` (the same ones at every sweep point).
 Everything is expanded and validated before anything runs; errors name the case and
 field.
 """
@@ -227,8 +227,10 @@ def expand(doc: Any) -> list[tuple[str, dict[str, Any], dict[str, Any]]]:
             labels: dict[str, Any] = dict(zip(keys, combo, strict=True))
             for k, v in labels.items():
                 _set_dotted(variant, k, v)
+            # The same seeds at every sweep point (common random numbers): methods and
+            # parameters are compared on the same Monte-Carlo samples.
             seeds = (
-                np.random.SeedSequence([base_seed, ci]).generate_state(count)
+                np.random.SeedSequence([base_seed]).generate_state(count)
                 if count > 1
                 else [base_seed]
             )

@@ -49,6 +49,11 @@ def test_expand_cases_sweeps_and_counts():
     seeds = {r[2]["seed"] for r in runs[4:]}
     assert len(seeds) == 5  # Monte-Carlo repetitions get distinct derived seeds
     assert expand(doc)[5][2] == runs[5][2]  # and the same ones every time
+    swept = expand(
+        {"generator": "random-pair", "count": 3, "sweep": {"avoidance.method": ["vo", "orca"]}}
+    )
+    # Common random numbers: every sweep point sees the same samples.
+    assert [r[2]["agents"] for r in swept[:3]] == [r[2]["agents"] for r in swept[3:]]
 
 
 @pytest.mark.parametrize(

@@ -172,3 +172,15 @@ def test_random_pair_runs_its_twenty_iterations():
     res = simulate(to_spec(random_pair(seed=3)))
     assert res.steps == 20 and not res.has_goals
     assert math.isfinite(res.min_separation_ratio)
+
+
+def test_sampled_collisions_miss_what_happens_between_samples():
+    pos = np.array([[-2.0, 0.0], [2.0, 0.0]])
+    vel = np.array([[4.0, 0.0], [-4.0, 0.0]])
+    t = tracker([0.5, 0.5], pos)
+    t.step(pos, vel, 1.0, 0.0)
+    assert t.collisions == 1 and t.sampled_collisions == 0  # passed through each other
+    slow = np.array([[1.7, 0.0], [-1.7, 0.0]])
+    t = tracker([0.5, 0.5], pos)
+    t.step(pos, slow, 1.0, 0.0)
+    assert t.collisions == 1 and t.sampled_collisions == 1  # still overlapping at the sample

@@ -55,6 +55,10 @@ class ContactTracker:
         self.first_collision_time: float | None = None
         self.initial_keys = np.zeros(0, dtype=np.int64)
         self.episodes: dict[int, int] = {}  # pair key -> collisions
+        # Contacts seen only at the sampled positions (end of each step), as a simulator
+        # that does not check between samples would count them.
+        self.sampled_collisions = 0
+        self._sampled_contact = np.zeros(0, dtype=np.int64)
 
     def _pairs(self, pos: Array, reach: float, tree: cKDTree | None = None) -> NDArray[np.int64]:
         tree = cKDTree(pos) if tree is None else tree
@@ -64,6 +68,7 @@ class ContactTracker:
         """Record the contacts present at t = 0 (initial overlaps, not collisions)."""
         keys, ratios = self._contacts(pos, np.zeros_like(pos), 0.0)
         self.in_contact = keys
+        self._sampled_contact = keys
         self.initial_keys = keys
         self.initial_overlaps = int(keys.size)
         self._nearest_ratio(pos)
@@ -79,7 +84,9 @@ class ContactTracker:
     def _contacts(
         self, pos: Array, vel: Array, dt: float, tree: cKDTree | None = None
     ) -> tuple[NDArray[np.int64], Array]:
-        """Keys of pairs in contact during [0, dt] and every close pair's distance ratio."""
+        """Keys of pairs in contact during [0, dt] and every close pair's distance ratio
+        (also records, in ``self._sampled``, the keys in contact at t = dt)."""
+        sampled = []
         n = self.n
         speed = np.linalg.norm(vel, axis=1)
         rmax = float(self.radii.max()) if n else 0.0
@@ -96,6 +103,9 @@ class ContactTracker:
                 ratios.append(ratio)
                 hit = ratio < 1.0 - CONTACT_TOL
                 keys.append(i[hit] * n + j[hit])
+                end = np.linalg.norm(pos[j] - pos[i] + (vel[j] - vel[i]) * dt, axis=1)
+                at_end = end < (self.radii[i] + self.radii[j]) * (1.0 - CONTACT_TOL)
+                sampled.append(i[at_end] * n + j[at_end])
         if self.obs_tree is not None:
             reach = rmax + float(self.obstacle_radii.max()) + vmax * dt + 1e-9
             lists = self.obs_tree.query_ball_point(pos, reach)
@@ -107,8 +117,14 @@ class ContactTracker:
                 ratios.append(ratio)
                 hit = ratio < 1.0 - CONTACT_TOL
                 keys.append(n * n + ai[hit] * len(self.obstacles) + ok[hit])
+                end = np.linalg.norm(self.obstacles[ok] - pos[ai] - vel[ai] * dt, axis=1)
+                at_end = end < (self.radii[ai] + self.obstacle_radii[ok]) * (1.0 - CONTACT_TOL)
+                sampled.append(n * n + ai[at_end] * len(self.obstacles) + ok[at_end])
         k = np.unique(np.concatenate(keys)) if keys else np.zeros(0, dtype=np.int64)
         r = np.concatenate(ratios) if ratios else np.zeros(0)
+        self._sampled = (
+            np.unique(np.concatenate(sampled)) if sampled else np.zeros(0, dtype=np.int64)
+        )
         return k, r
 
     def step(
@@ -131,6 +147,9 @@ class ContactTracker:
         self.min_ratio = min(self.min_ratio, self.last_ratio)
         new = np.setdiff1d(keys, self.in_contact, assume_unique=True)
         self.in_contact = keys
+        new_sampled = np.setdiff1d(self._sampled, self._sampled_contact, assume_unique=True)
+        self.sampled_collisions += int(new_sampled.size)
+        self._sampled_contact = self._sampled
         if new.size:
             for k in new.tolist():
                 self.episodes[k] = self.episodes.get(k, 0) + 1

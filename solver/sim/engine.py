@@ -116,6 +116,7 @@ class SimResult:
             "time_s": self.time_s,
             "collisions": self.collisions,
             "obstacle_collisions": self.obstacle_collisions,
+            "sampled_collisions": self.extra.get("sampled_collisions", 0),
             "initial_overlaps": self.initial_overlaps,
             "min_separation_ratio": _finite(self.min_separation_ratio),
             "has_goals": self.has_goals,
@@ -287,7 +288,10 @@ def simulate(spec: SwarmSpec, record_frames: int = 0, progress: Any = None) -> S
         first_collision_s=tracker.first_collision_time,
         separation_trace=np.asarray(trace),
         has_goals=bool(has_goal.any()),
-        extra={"worst_pairs": tracker.worst_pairs(spec.ids)},
+        extra={
+            "worst_pairs": tracker.worst_pairs(spec.ids),
+            "sampled_collisions": tracker.sampled_collisions,
+        },  # fmt: skip
         trajectory=np.asarray(frames) if every else None,
         frame_times=np.asarray(frame_t) if every else None,
     )

@@ -1,0 +1,190 @@
+"""Cooperative state beacons between gateways (like ADS-B), over UDP.
+
+Each gateway sends its own state at the loop rate and listens for the others'. A
+datagram is 77 bytes, little-endian::
+
+    magic "SVB1" | id 16 B (UTF-8, NUL-padded) | seq u32 | time f64 [s, sender's Unix time]
+    | position 3 x f64 [m, swarm ENU] | velocity 3 x f32 [m/s] | radius f32 [m] | dim u8
+    | crc32 u32 (of everything before it)
+
+Receivers drop malformed datagrams (size, magic, CRC, non-finite numbers), replays (a
+sequence number not newer than the last one from that id, in serial-number arithmetic
+so that it may wrap) and, when asked for neighbours, states older than ``max_age`` by
+the local clock. Each is counted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import socket
+import struct
+import time
+import zlib
+from dataclasses import dataclass, field
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"SVB1"
+_BODY = struct.Struct("<4s16sId3d3ffB")
+_CRC = struct.Struct("<I")
+SIZE = _BODY.size + _CRC.size
+_HALF = 1 << 31
+
+
+@dataclass(frozen=True)
+class Beacon:
+    id: str
+    seq: int
+    time_s: float
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    radius: float
+
+
+def encode(b: Beacon) -> bytes:
+    dim = len(b.position)
+    pos = tuple(b.position) + (0.0,) * (3 - dim)
+    vel = tuple(b.velocity) + (0.0,) * (3 - dim)
+    raw = b.id.encode()[:16]
+    body = _BODY.pack(MAGIC, raw, b.seq & 0xFFFFFFFF, b.time_s, *pos, *vel, b.radius, dim)
+    return body + _CRC.pack(zlib.crc32(body))
+
+
+def decode(data: bytes) -> Beacon | None:
+    """The beacon in a datagram, or None if it is malformed."""
+    if len(data) != SIZE:
+        return None
+    body = data[: _BODY.size]
+    (crc,) = _CRC.unpack(data[_BODY.size :])
+    if zlib.crc32(body) != crc:
+        return None
+    magic, raw, seq, t, px, py, pz, vx, vy, vz, radius, dim = _BODY.unpack(body)
+    if magic != MAGIC or dim not in (2, 3):
+        return None
+    nums = (t, px, py, pz, vx, vy, vz, radius)
+    if not all(math.isfinite(x) for x in nums) or radius <= 0.0:
+        return None
+    try:
+        ident = raw.rstrip(b"\0").decode()
+    except UnicodeDecodeError:
+        return None
+    if not ident:
+        return None
+    return Beacon(ident, seq, t, (px, py, pz)[:dim], (vx, vy, vz)[:dim], radius)
+
+
+def newer(seq: int, last: int) -> bool:
+    """RFC 1982 serial-number comparison on 32 bits: seq comes after last."""
+    diff = (seq - last) & 0xFFFFFFFF
+    return 0 < diff < _HALF
+
+
+@dataclass
+class Neighbours:
+    """The latest state heard from each other drone, with counters."""
+
+    own_id: str
+    max_age_s: float = 1.0
+    latest: dict[str, tuple[Beacon, float]] = field(default_factory=dict)
+    received: int = 0
+    malformed: int = 0
+    replayed: int = 0
+    stale_dropped: int = 0
+
+    def accept(self, data: bytes, now: float | None = None) -> Beacon | None:
+        now = time.monotonic() if now is None else now
+        b = decode(data)
+        if b is None:
+            self.malformed += 1
+            return None
+        if b.id == self.own_id:
+            return None  # our own broadcast echoed back
+        prev = self.latest.get(b.id)
+        if prev is not None and not newer(b.seq, prev[0].seq):
+            self.replayed += 1
+            return None
+        self.received += 1
+        self.latest[b.id] = (b, now)
+        return b
+
+    def current(self, now: float | None = None) -> list[Beacon]:
+        """States younger than max_age (local receive time); older ones are dropped."""
+        now = time.monotonic() if now is None else now
+        out = []
+        for ident, (b, t) in list(self.latest.items()):
+            if now - t > self.max_age_s:
+                del self.latest[ident]
+                self.stale_dropped += 1
+            else:
+                out.append(b)
+        return out
+
+    def counters(self) -> dict[str, int]:
+        return {"received": self.received, "malformed": self.malformed, "replayed": self.replayed,
+                "stale_dropped": self.stale_dropped}  # fmt: skip
+
+
+def parse_address(text: str, name: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"{name}: expected HOST:PORT, got {text!r}")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"{name}: port must be a number, got {port!r}") from None
+    if not 0 < p < 65536:
+        raise ValueError(f"{name}: port out of range")
+    return host, p
+
+
+class BeaconLink(asyncio.DatagramProtocol):
+    """Sends our beacons to ``targets`` and feeds received ones to ``neighbours``."""
+
+    def __init__(self, neighbours: Neighbours, targets: list[tuple[str, int]]) -> None:
+        self.neighbours = neighbours
+        self.targets = targets
+        self.transport: asyncio.DatagramTransport | None = None
+        self.seq = int(time.time() * 1000) & 0xFFFFFFFF  # monotonic across restarts
+
+    @classmethod
+    async def open(
+        cls, neighbours: Neighbours, listen: tuple[str, int], targets: list[tuple[str, int]]
+    ) -> BeaconLink:
+        loop = asyncio.get_running_loop()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        sock.bind(listen)
+        _, proto = await loop.create_datagram_endpoint(lambda: cls(neighbours, targets), sock=sock)
+        return proto
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.neighbours.accept(data)
+
+    def error_received(self, exc: Exception) -> None:
+        log.debug("beacon socket error: %s", exc)
+
+    def publish(
+        self, position: tuple[float, ...], velocity: tuple[float, ...], radius: float
+    ) -> None:
+        if self.transport is None:
+            return
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        data = encode(
+            Beacon(self.neighbours.own_id, self.seq, time.time(), position, velocity, radius)
+        )
+        for t in self.targets:
+            try:
+                self.transport.sendto(data, t)
+            except OSError as exc:  # an unreachable peer must not stop the loop
+                log.debug("beacon to %s failed: %s", t, exc)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
