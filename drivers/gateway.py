@@ -6,7 +6,9 @@ Every cycle (default 10 Hz):
    the vehicle link lost -> stop commanding motion (its autopilot's failsafe takes over)
    and log it, once;
 2. neighbours from the beacons (states older than ``beacon_max_age_s`` dropped);
-3. the preferred velocity from the mission (waypoints, or a pass-through velocity);
+3. the preferred velocity from the mission (waypoints, or a pass-through velocity),
+   turned right when a neighbour is ahead and the drone has been blocked: the
+   simulator's deadlock remedy (``solver.sim.engine``), so that jams become roundabouts;
 4. ``POST /avoid`` to the service with a short timeout; no answer in time (or the service
    down) -> the embedded solver answers in the same cycle; ``stop`` -> hover;
 5. the geofence and the speed clamp, applied last whatever the answer;
@@ -207,6 +209,9 @@ class GatewayConfig:
     geofence: Geofence | None = None
     duration_s: float | None = None
     stop_at_goal: bool = False
+    right_hand_bias: float = 0.1  # [rad]; 0 disables the deadlock remedy
+    bias_distance_m: float = 10.0
+    block_time_s: float = 2.0
 
 
 class Gateway:
@@ -226,6 +231,7 @@ class Gateway:
         self._stopping = asyncio.Event()
         self._link_was_alive = True
         self.last_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.blocked = 0.0  # smoothed share of the preferred speed not being made
 
     def request_stop(self) -> None:
         self._stopping.set()
@@ -241,6 +247,30 @@ class Gateway:
                           for b in nbrs if len(b.position) == 3],
             "options": dict(self.cfg.options),
         }  # fmt: skip
+
+    def _right_hand(
+        self, pref: tuple[float, float, float], st: VehicleState, nbrs: list[Any]
+    ) -> tuple[float, float, float]:
+        """The simulator's rule: with a neighbour ahead within ``bias_distance_m``, turn
+        right (horizontally) by the base angle plus up to a right angle as blocked."""
+        c = self.cfg
+        want = math.sqrt(sum(x * x for x in pref))
+        made = math.sqrt(sum(x * x for x in st.velocity_enu_m_s))
+        short = 1.0 - min(made / want, 1.0) if want > 1e-9 else 0.0
+        self.blocked += min(1.0, 1.0 / (c.rate_hz * c.block_time_s)) * (short - self.blocked)
+        if c.right_hand_bias <= 0.0:
+            return pref
+        p = st.position_enu_m
+        ahead = any(
+            math.dist(b.position, p) < c.bias_distance_m
+            and sum((bx - px) * vx for bx, px, vx in zip(b.position, p, pref, strict=False)) > 0.0
+            for b in nbrs
+        )
+        if not ahead:
+            return pref
+        ang = c.right_hand_bias + (0.5 * math.pi - c.right_hand_bias) * self.blocked
+        ca, sa = math.cos(ang), math.sin(ang)
+        return (ca * pref[0] + sa * pref[1], -sa * pref[0] + ca * pref[1], pref[2])
 
     def _log(self, rec: dict[str, Any]) -> None:
         if self.log_file is not None:
@@ -269,7 +299,8 @@ class Gateway:
             rec.update(action="hover", reason="own state stale" if st else "no state yet")
             return rec
         nbrs = self.neighbours.current(now)
-        pref = self.progress.preferred(st.position_enu_m)
+        goal = self.progress.preferred(st.position_enu_m)
+        pref = self._right_hand(goal, st, nbrs)
         req = self._request(st, pref, nbrs)
         t0 = time.perf_counter()
         source = "service"
@@ -302,7 +333,7 @@ class Gateway:
         rec.update(
             action=action, source=source, status=answer["status"], latency_ms=round(latency_ms, 3),
             position=[round(x, 3) for x in st.position_enu_m], velocity=[round(x, 3) for x in st.velocity_enu_m_s],
-            preferred=[round(x, 3) for x in pref], command=[round(x, 3) for x in v],
+            preferred=[round(x, 3) for x in pref], blocked=round(self.blocked, 3), command=[round(x, 3) for x in v],
             neighbors={b.id: [round(x, 2) for x in b.position] for b in nbrs}, waypoint=self.progress.index,
         )  # fmt: skip
         return rec
