@@ -286,6 +286,9 @@ def gateway(
     ] = None,
     radius: Annotated[float, typer.Option(min=0.05, max=50, help="drone radius [m]")] = 0.5,
     max_speed: Annotated[float, typer.Option(min=0.1, max=50, help="speed clamp [m/s]")] = 3.0,
+    safety_margin: Annotated[
+        float, typer.Option(min=0, max=10, help="added to combined radii [m]")
+    ] = 0.1,
     token: Annotated[
         str | None, typer.Option(envvar="SWARMVO_TOKEN", help="service bearer token")
     ] = None,
@@ -327,7 +330,8 @@ def gateway(
         vel = (parts[0], parts[1], parts[2])
     settings = GatewaySettings(id=id, vehicle=vehicle, service=service, waypoints=waypoints, velocity=vel,
                                beacon=beacon, beacon_listen=beacon_listen, rate_hz=rate, log=log, origin=origin,
-                               radius_m=radius, max_speed_m_s=max_speed, token=token, timeout_ms=timeout_ms,
+                               radius_m=radius, max_speed_m_s=max_speed, safety_margin_m=safety_margin,
+                               token=token, timeout_ms=timeout_ms,
                                geofence=geofence, duration_s=duration, mode=mode, arm=arm, takeoff_m=takeoff,
                                stop_at_goal=stop_at_goal)  # fmt: skip
     try:

@@ -49,6 +49,7 @@ class GatewaySettings:
     stop_at_goal: bool = False
     time_horizon_s: float = 3.0
     link_timeout_s: float = 3.0
+    safety_margin_m: float = 0.1
 
 
 def make_vehicle(spec: str, origin: GeoOrigin | None, link_timeout_s: float) -> Vehicle:
@@ -111,7 +112,8 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
             service = ServiceClient(s.service, s.timeout_ms / 1e3, s.token)
         cfg = GatewayConfig(id=s.id, radius_m=s.radius_m, max_speed_m_s=s.max_speed_m_s, rate_hz=s.rate_hz,
                             service_timeout_s=s.timeout_ms / 1e3,
-                            options={"time_horizon": s.time_horizon_s, "time_step": 1.0 / s.rate_hz},
+                            options={"time_horizon": s.time_horizon_s, "time_step": 1.0 / s.rate_hz,
+                                     "safety_margin": s.safety_margin_m},
                             geofence=fence, duration_s=s.duration_s, stop_at_goal=s.stop_at_goal)  # fmt: skip
         gw = Gateway(cfg, vehicle, mission, service, link, neighbours, log_file)
         install_signal_handlers(gw)

@@ -336,3 +336,61 @@ def test_service_killed_mid_flight_then_back(tmp_path):
     assert all(r.get("action") in ("velocity", "hover") or r.get("event") for r in recs)
     first_local = sources.index("local")
     assert "service" in sources[first_local:]
+
+
+def test_gateway_path_imports_only_what_it_needs():
+    code = ("import sys, drivers.run, drivers.gateway, drivers.mavlink_vehicle; "
+            "print(sorted(m for m in ('cvxpy', 'matplotlib', 'fastapi', 'distributed', 'qpsolvers') if m in sys.modules))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_stop_answer_hovers():
+    class StopService:
+        async def avoid(self, req):
+            return {"velocity": [9.0, 9.0, 0.0], "status": "stop"}
+
+    class Recorder(SimVehicle):
+        hovers = 0
+
+        async def hover(self):
+            Recorder.hovers += 1
+            await super().hover()
+
+    v = Recorder((0.0, 0.0, 2.0))
+    gw = Gateway(GatewayConfig("h1", rate_hz=20), v, Mission(velocity_m_s=(1.0, 0, 0)), StopService(), None,
+                 Neighbours("h1"))  # fmt: skip
+    summary = run(fly(gw, v, 0.5))
+    assert summary["hover"] >= summary["cycles"] - 1 and Recorder.hovers >= summary["hover"]
+    assert gw.last_velocity == (0.0, 0.0, 0.0)
+
+
+def test_mavlink_mode_arm_takeoff_land_are_acknowledged():
+    pytest.importorskip("pymavlink")
+    from drivers.fake_mavlink import FakeVehicle
+    from drivers.mavlink_vehicle import MavlinkVehicle
+
+    port = free_port()
+    fake = FakeVehicle(port).start()
+
+    async def scenario():
+        v = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+        await v.start()
+        results = [await v.set_mode("GUIDED"), await v.arm(), await v.takeoff(5.0), await v.land()]
+        with pytest.raises(ValueError, match="--mode"):
+            await v.set_mode("CIRCUS")
+        await asyncio.sleep(1.5)  # a heartbeat with the armed flag
+        armed = v.armed
+        await v.close()
+        return results, armed
+
+    try:
+        results, armed = run(scenario())
+    finally:
+        fake.stop()
+    assert results == [0, 0, 0, 0]
+    cmds = [c for c, _ in fake.commands]
+    assert [c for c in cmds if c != 511] == [176, 400, 22, 21]
+    takeoff = next(p for c, p in fake.commands if c == 22)
+    assert takeoff[6] == pytest.approx(5.0) and armed
