@@ -311,6 +311,10 @@ def gateway(
     stop_at_goal: Annotated[
         bool, typer.Option(help="exit once the last waypoint is reached")
     ] = False,
+    lidar: Annotated[
+        str | None,
+        typer.Option(help="RPLIDAR port: /dev/ttyUSB0 or a pyserial URL, socket://HOST:PORT"),
+    ] = None,
 ) -> None:
     """Run the drone gateway: vehicle state -> /avoid (or the local solver) -> vehicle."""
     import time as _time
@@ -333,7 +337,7 @@ def gateway(
                                radius_m=radius, max_speed_m_s=max_speed, safety_margin_m=safety_margin,
                                token=token, timeout_ms=timeout_ms,
                                geofence=geofence, duration_s=duration, mode=mode, arm=arm, takeoff_m=takeoff,
-                               stop_at_goal=stop_at_goal)  # fmt: skip
+                               stop_at_goal=stop_at_goal, lidar=lidar)  # fmt: skip
     try:
         summary = run_gateway(settings, started)
     except (ValueError, ConnectionError, TimeoutError) as exc:

@@ -210,6 +210,9 @@ class GatewayConfig:
     duration_s: float | None = None
     stop_at_goal: bool = False
     right_hand_bias: float = 0.1  # [rad]; 0 disables the deadlock remedy
+    lidar_growth_m: float = 0.2  # clearance added around every scanned obstacle
+    lidar_max_obstacles: int = 24
+    lidar_unknown_speed_m_s: float = 0.3  # creep speed while the lidar has no fresh scan
     bias_distance_m: float = 10.0
     block_time_s: float = 2.0
 
@@ -217,7 +220,8 @@ class GatewayConfig:
 class Gateway:
     def __init__(self, cfg: GatewayConfig, vehicle: Vehicle, mission: Mission,
                  service: ServiceClient | None, beacons: BeaconLink | None,
-                 neighbours: Neighbours, log_file: TextIO | None = None) -> None:  # fmt: skip
+                 neighbours: Neighbours, log_file: TextIO | None = None,
+                 lidar: Any = None) -> None:  # fmt: skip
         self.cfg = cfg
         self.vehicle = vehicle
         self.progress = MissionProgress(mission)
@@ -225,8 +229,10 @@ class Gateway:
         self.beacons = beacons
         self.neighbours = neighbours
         self.log_file = log_file
+        self.lidar = lidar
         self.stats: dict[str, Any] = {"cycles": 0, "service": 0, "local": 0, "hover": 0,
-                                      "stale_state": 0, "link_lost": 0, "late_cycles": 0}  # fmt: skip
+                                      "stale_state": 0, "link_lost": 0, "late_cycles": 0,
+                                      "lidar_unknown": 0}  # fmt: skip
         self.cpu_s = 0.0
         self._stopping = asyncio.Event()
         self._link_was_alive = True
@@ -302,6 +308,21 @@ class Gateway:
         goal = self.progress.preferred(st.position_enu_m)
         pref = self._right_hand(goal, st, nbrs)
         req = self._request(st, pref, nbrs)
+        lidar_unknown = False
+        if self.lidar is not None:
+            scan = self.lidar.latest(now)
+            if scan is None:
+                # No fresh scan (unplugged, starting): the sector is unknown; creep.
+                lidar_unknown = True
+                self.stats["lidar_unknown"] += 1
+                rec["lidar"] = "no fresh scan: sector unknown"
+            else:
+                from .obstacles import scan_to_obstacles
+
+                req["obstacles"] = scan_to_obstacles(scan, st.position_enu_m, st.yaw_enu_rad,
+                                                     growth_m=self.cfg.lidar_growth_m,
+                                                     max_obstacles=self.cfg.lidar_max_obstacles)  # fmt: skip
+                rec["obstacles"] = len(req["obstacles"])
         t0 = time.perf_counter()
         source = "service"
         answer: dict[str, Any] | None = None
@@ -324,7 +345,9 @@ class Gateway:
             v = tuple(answer["velocity"])  # type: ignore[assignment]
             if self.cfg.geofence is not None:
                 v = self.cfg.geofence.apply(st.position_enu_m, v)
-            v = clamp_speed(v, self.cfg.max_speed_m_s)
+            v = clamp_speed(
+                v, self.cfg.lidar_unknown_speed_m_s if lidar_unknown else self.cfg.max_speed_m_s
+            )
             await self.vehicle.send_velocity(v)
             action = "velocity"
         self.last_velocity = v
@@ -375,7 +398,8 @@ class Gateway:
                 await self.vehicle.hover()
             summary = {"id": self.cfg.id, "event": "exit", **self.stats,
                        "cpu_ms_per_cycle": 1e3 * self.cpu_s / max(self.stats["cycles"], 1),
-                       "beacons": self.neighbours.counters()}  # fmt: skip
+                       "beacons": self.neighbours.counters(),
+                       **({"lidar": self.lidar.counters()} if self.lidar is not None else {})}  # fmt: skip
             self._log(summary)
         return summary
 

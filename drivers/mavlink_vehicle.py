@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import os
 import threading
 import time
@@ -38,6 +39,7 @@ VELOCITY_ONLY_MASK = (IGNORE_X | IGNORE_Y | IGNORE_Z | IGNORE_AX | IGNORE_AY | I
 MAV_FRAME_LOCAL_NED = 1
 MSG_LOCAL_POSITION_NED = 32
 MSG_GLOBAL_POSITION_INT = 33
+MSG_ATTITUDE = 30
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_ARM_DISARM = 400
 CMD_NAV_TAKEOFF = 22
@@ -72,6 +74,7 @@ class MavlinkVehicle(Vehicle):
         self.m: Any = None
         self._state: VehicleState | None = None
         self._geodetic: tuple[float, float, float] | None = None
+        self._yaw_enu = 0.0
         self._last_hb = -1e9
         self._cmd: tuple[float, float, float] | None = None
         self._streaming = False
@@ -103,7 +106,7 @@ class MavlinkVehicle(Vehicle):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
-        for msg in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT):
+        for msg in (MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_ATTITUDE):
             await self.command(CMD_SET_MESSAGE_INTERVAL, msg, self.state_interval_us)
 
     async def close(self) -> None:
@@ -124,7 +127,13 @@ class MavlinkVehicle(Vehicle):
                 log.warning("heartbeat send failed: %s", exc)
 
     def _reader(self) -> None:
-        types = ["HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "COMMAND_ACK"]
+        types = [
+            "HEARTBEAT",
+            "LOCAL_POSITION_NED",
+            "GLOBAL_POSITION_INT",
+            "COMMAND_ACK",
+            "ATTITUDE",
+        ]
         while not self._stop.is_set():
             try:
                 msg = self.m.recv_match(type=types, blocking=True, timeout=0.2)
@@ -147,7 +156,10 @@ class MavlinkVehicle(Vehicle):
                 if self.origin is not None and self._geodetic is not None:
                     # Shared swarm frame from the geodetic fix; velocity stays local ENU.
                     pos = self.origin.to_enu(*self._geodetic)
-                self._state = VehicleState(now, pos, vel)
+                self._state = VehicleState(now, pos, vel, self._yaw_enu)
+            elif kind == "ATTITUDE":
+                # NED yaw: clockwise from north; ENU: counter-clockwise from east.
+                self._yaw_enu = math.pi / 2.0 - msg.yaw
             elif kind == "GLOBAL_POSITION_INT":
                 self._geodetic = (msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1e3)
             elif kind == "COMMAND_ACK":

@@ -50,6 +50,7 @@ class GatewaySettings:
     time_horizon_s: float = 3.0
     link_timeout_s: float = 3.0
     safety_margin_m: float = 0.1
+    lidar: str | None = None
 
 
 def make_vehicle(spec: str, origin: GeoOrigin | None, link_timeout_s: float) -> Vehicle:
@@ -93,6 +94,7 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
     await vehicle.start()
     link = None
     service = None
+    lidar = None
     log_file = open(s.log, "a", encoding="utf-8") if s.log else None  # noqa: SIM115 - closed below
     try:
         if hasattr(vehicle, "set_mode"):
@@ -110,12 +112,16 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
             link = await BeaconLink.open(neighbours, listen or ("0.0.0.0", 0), targets)
         if s.service:
             service = ServiceClient(s.service, s.timeout_ms / 1e3, s.token)
+        if s.lidar:
+            from .rplidar import LidarReader
+
+            lidar = LidarReader(s.lidar).start()
         cfg = GatewayConfig(id=s.id, radius_m=s.radius_m, max_speed_m_s=s.max_speed_m_s, rate_hz=s.rate_hz,
                             service_timeout_s=s.timeout_ms / 1e3,
                             options={"time_horizon": s.time_horizon_s, "time_step": 1.0 / s.rate_hz,
                                      "safety_margin": s.safety_margin_m},
                             geofence=fence, duration_s=s.duration_s, stop_at_goal=s.stop_at_goal)  # fmt: skip
-        gw = Gateway(cfg, vehicle, mission, service, link, neighbours, log_file)
+        gw = Gateway(cfg, vehicle, mission, service, link, neighbours, log_file, lidar)
         install_signal_handlers(gw)
         from solver.select import warmup
 
@@ -130,6 +136,8 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
     finally:
         if link is not None:
             link.close()
+        if lidar is not None:
+            lidar.stop()
         if service is not None:
             await service.close()
         await vehicle.close()

@@ -20,6 +20,7 @@ class VehicleState:
     time_s: float  # local monotonic clock when the state was measured
     position_enu_m: tuple[float, float, float]
     velocity_enu_m_s: tuple[float, float, float]
+    yaw_enu_rad: float = 0.0  # heading, counter-clockwise from east
 
 
 class Vehicle(ABC):
