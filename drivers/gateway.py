@@ -359,6 +359,9 @@ class Gateway:
             preferred=[round(x, 3) for x in pref], blocked=round(self.blocked, 3), command=[round(x, 3) for x in v],
             neighbors={b.id: [round(x, 2) for x in b.position] for b in nbrs}, waypoint=self.progress.index,
         )  # fmt: skip
+        vs = self.vehicle.status()
+        if vs:
+            rec["vehicle"] = vs
         return rec
 
     async def run(self) -> dict[str, Any]:

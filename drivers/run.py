@@ -74,8 +74,20 @@ def make_vehicle(spec: str, origin: GeoOrigin | None, link_timeout_s: float) -> 
 
         return MavlinkVehicle(rest, origin=origin, link_timeout_s=link_timeout_s)
     if kind == "ardrone":
-        raise ValueError("--vehicle: the AR.Drone 2.0 adapter is not available in this version")
-    raise ValueError(f"--vehicle: unknown kind {kind!r}; use sim, sim:X,Y,Z or mavlink:CONNECTION")
+        # ardrone:IP, or ardrone:IP:AT_PORT:NAVDATA_PORT (a fake drone on loopback).
+        parts = rest.split(":") if rest else ["192.168.1.1"]
+        if len(parts) not in (1, 3):
+            raise ValueError("--vehicle: ardrone:IP or ardrone:IP:AT_PORT:NAVDATA_PORT")
+        from .ardrone import AT_PORT, NAVDATA_PORT, ArDroneVehicle
+
+        try:
+            at, nav = (int(parts[1]), int(parts[2])) if len(parts) == 3 else (AT_PORT, NAVDATA_PORT)
+        except ValueError:
+            raise ValueError("--vehicle: ardrone ports must be numbers") from None
+        return ArDroneVehicle(parts[0], at_port=at, nav_port=nav)
+    raise ValueError(
+        f"--vehicle: unknown kind {kind!r}; use sim, sim:X,Y,Z, mavlink:CONNECTION or ardrone:IP"
+    )
 
 
 async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[str, Any]:
@@ -97,6 +109,8 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
     lidar = None
     log_file = open(s.log, "a", encoding="utf-8") if s.log else None  # noqa: SIM115 - closed below
     try:
+        if vehicle.name == "ardrone" and s.takeoff_m is not None:
+            log.info("ardrone takeoff: flying %s", await vehicle.takeoff())  # type: ignore[attr-defined]
         if hasattr(vehicle, "set_mode"):
             # Mode, arm and takeoff only when asked for, never implicitly.
             if s.mode:

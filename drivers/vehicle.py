@@ -13,6 +13,7 @@ import random
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,10 @@ class Vehicle(ABC):
     @abstractmethod
     async def stop_commanding(self) -> None:
         """Send no more motion commands: the autopilot's own failsafe takes over."""
+
+    def status(self) -> dict[str, Any]:
+        """Vehicle flags worth logging (flying, emergency, battery...), if any."""
+        return {}
 
 
 class SimVehicle(Vehicle):
