@@ -26,6 +26,7 @@ from .api import avoid_router, jobs_router, system_router
 from .avoid import BadRequest
 from .jobs import JobRunner, JobStore
 from .metrics import Metrics, RequestMetrics
+from .schemas import format_errors
 from .settings import Settings
 
 log = logging.getLogger(__name__)
@@ -89,24 +90,10 @@ async def _send_json(send: Any, status: int, body: dict[str, Any]) -> None:
     await send({"type": "http.response.body", "body": data})
 
 
-def _field_message(exc: RequestValidationError) -> str:
-    parts = []
-    for err in exc.errors():
-        if err.get("type") == "json_invalid":
-            parts.append(
-                f"body: not valid JSON ({err.get('ctx', {}).get('error', 'decode error')})"
-            )
-            continue
-        loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body") or "body"
-        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-        parts.append(f"{loc}: {msg}" if not msg.startswith(loc) else msg)
-    return "; ".join(parts) or "invalid body"
-
-
 def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": _field_message(exc)})
+        return JSONResponse(status_code=422, content={"detail": format_errors(exc.errors())})
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:

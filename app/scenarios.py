@@ -18,6 +18,7 @@ import inspect
 import itertools
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -28,7 +29,7 @@ from solver.sim import SwarmSpec
 from solver.sim.generators import generate
 from solver.types import Options
 
-from .schemas import Finite, PosFloat, Vec, format_validation_error
+from .schemas import Finite, PosFloat, Vec, check_dimension, format_validation_error
 
 MAX_AGENTS = 100_000
 MAX_RUNS = 1_000_000
@@ -134,28 +135,19 @@ class Scenario(_M):
     def _consistent(self) -> Scenario:
         d = self.dimension
         seen: set[str] = set()
+        vecs: list[tuple[str, Sequence[float] | None]] = []
         for i, a in enumerate(self.agents):
             key = str(a.id)
             if key in seen:
                 raise ValueError(f"agents.{i}.id: duplicate id {a.id!r}")
             seen.add(key)
-            vecs = [("position", a.position), ("goal", a.goal), ("velocity", a.velocity),
-                    ("preferred_velocity", a.preferred_velocity)]  # fmt: skip
-            vecs += [(f"waypoints.{k}", w) for k, w in enumerate(a.waypoints or [])]
-            for name, v in vecs:
-                if v is not None and len(v) != d:
-                    raise ValueError(
-                        f"agents.{i}.{name}: has {len(v)} components, dimension is {d}"
-                    )
-        for i, o in enumerate(self.obstacles):
-            if len(o.position) != d:
-                raise ValueError(
-                    f"obstacles.{i}.position: has {len(o.position)} components, dimension is {d}"
-                )
-        if self.avoidance.weights is not None and len(self.avoidance.weights) != d:
-            raise ValueError(
-                f"avoidance.weights: has {len(self.avoidance.weights)} components, dimension is {d}"
-            )
+            vecs += [(f"agents.{i}.position", a.position), (f"agents.{i}.goal", a.goal),
+                     (f"agents.{i}.velocity", a.velocity),
+                     (f"agents.{i}.preferred_velocity", a.preferred_velocity)]  # fmt: skip
+            vecs += [(f"agents.{i}.waypoints.{k}", w) for k, w in enumerate(a.waypoints or [])]
+        vecs += [(f"obstacles.{i}.position", o.position) for i, o in enumerate(self.obstacles)]
+        vecs.append(("avoidance.weights", self.avoidance.weights))
+        check_dimension(d, "dimension", vecs)
         return self
 
 

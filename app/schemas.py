@@ -7,6 +7,7 @@ reported as ``field.path: message`` strings.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -19,6 +20,15 @@ PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
 #: Default cap on neighbours + obstacles of one request (the service's is a setting).
 MAX_NEIGHBORS = 1000
+
+
+def check_dimension(
+    d: int, ref: str, vectors: Iterable[tuple[str, Sequence[float] | None]]
+) -> None:
+    """ValueError naming the first vector whose length is not the dimension d (of ref)."""
+    for name, vec in vectors:
+        if vec is not None and len(vec) != d:
+            raise ValueError(f"{name}: has {len(vec)} components but {ref} has {d}")
 
 
 class _Model(BaseModel):
@@ -80,23 +90,18 @@ class AvoidRequest(_Model):
 
     @model_validator(mode="after")
     def _one_dimension(self) -> AvoidRequest:
-        d = len(self.agent.position)
-        checks: list[tuple[str, list[float] | None]] = [
+        vecs: list[tuple[str, Sequence[float] | None]] = [
             ("agent.velocity", self.agent.velocity),
             ("agent.preferred_velocity", self.agent.preferred_velocity),
         ]
         for i, nb in enumerate(self.neighbors):
-            checks += [
+            vecs += [
                 (f"neighbors.{i}.position", nb.position),
                 (f"neighbors.{i}.velocity", nb.velocity),
             ]
-        for i, ob in enumerate(self.obstacles):
-            checks.append((f"obstacles.{i}.position", ob.position))
-        if self.options.weights is not None:
-            checks.append(("options.weights", self.options.weights))
-        for name, vec in checks:
-            if vec is not None and len(vec) != d:
-                raise ValueError(f"{name}: has {len(vec)} components but agent.position has {d}")
+        vecs += [(f"obstacles.{i}.position", ob.position) for i, ob in enumerate(self.obstacles)]
+        vecs.append(("options.weights", self.options.weights))
+        check_dimension(len(self.agent.position), "agent.position", vecs)
         return self
 
     model_config = ConfigDict(
@@ -186,15 +191,26 @@ def to_options(o: OptionsIn) -> Options:
     )
 
 
-def format_validation_error(exc: ValidationError) -> str:
-    """``field.path: message; ...`` from a pydantic error."""
+def format_errors(errors: Iterable[Any]) -> str:
+    """``field.path: message; ...`` from pydantic's (or FastAPI's) error list."""
     parts = []
-    for err in exc.errors():
-        loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body") or "body"
-        msg = err.get("msg", "invalid")
-        msg = msg.removeprefix("Value error, ")
+    for err in errors:
+        if err.get("type") == "json_invalid":
+            parts.append(
+                f"body: not valid JSON ({err.get('ctx', {}).get('error', 'decode error')})"
+            )
+            continue
+        loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body")
+        if not loc and err.get("type") != "value_error":
+            loc = "body"  # the body itself has the wrong type
+        # A model-level check (no location) names its field in its own message.
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
         parts.append(f"{loc}: {msg}" if loc and not msg.startswith(loc) else msg)
-    return "; ".join(parts)
+    return "; ".join(parts) or "invalid body"
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    return format_errors(exc.errors())
 
 
 def response_of(sel: Selection) -> dict[str, Any]:
@@ -224,29 +240,17 @@ class AvoidBatchRequest(_Model):
 
     @model_validator(mode="after")
     def _one_dimension(self) -> AvoidBatchRequest:
-        d = len(self.agents[0].position)
         seen: set[str] = set()
+        vecs: list[tuple[str, Sequence[float] | None]] = []
         for i, a in enumerate(self.agents):
             if str(a.id) in seen:
                 raise ValueError(f"agents.{i}.id: duplicate id {a.id!r}")
             seen.add(str(a.id))
-            for name, vec in (("position", a.position), ("velocity", a.velocity),
-                              ("preferred_velocity", a.preferred_velocity)):  # fmt: skip
-                if vec is not None and len(vec) != d:
-                    raise ValueError(
-                        f"agents.{i}.{name}: has {len(vec)} components but agents.0.position has {d}"
-                    )
-        for i, ob in enumerate(self.obstacles):
-            if len(ob.position) != d:
-                raise ValueError(
-                    f"obstacles.{i}.position: has {len(ob.position)} components but agents.0.position has {d}"
-                )
-        if self.options.weights is not None and len(self.options.weights) != d:
-            raise ValueError(
-                f"options.weights: has {len(self.options.weights)} components, agents are {d}D"
-            )
-        if self.options.method == "report":
-            pass
+            vecs += [(f"agents.{i}.position", a.position), (f"agents.{i}.velocity", a.velocity),
+                     (f"agents.{i}.preferred_velocity", a.preferred_velocity)]  # fmt: skip
+        vecs += [(f"obstacles.{i}.position", ob.position) for i, ob in enumerate(self.obstacles)]
+        vecs.append(("options.weights", self.options.weights))
+        check_dimension(len(self.agents[0].position), "agents.0.position", vecs)
         return self
 
     model_config = ConfigDict(
