@@ -4,8 +4,13 @@ Each gateway sends its own state at the loop rate and listens for the others'. A
 datagram is 77 bytes, little-endian::
 
     magic "SVB1" | id 16 B (UTF-8, NUL-padded) | seq u32 | time f64 [s, sender's Unix time]
-    | position 3 x f64 [m, swarm ENU] | velocity 3 x f32 [m/s] | radius f32 [m] | dim u8
+    | position 3 x f64 | velocity 3 x f32 [m/s, ENU] | radius f32 [m] | flags u8
     | crc32 u32 (of everything before it)
+
+``flags``: the dimension (2 or 3) in the low bits, ``GEODETIC`` (0x80) when the position
+is (lat [deg], lon [deg], alt [m]) from the drone's GPS fix, else swarm ENU [m]. A
+receiver converts geodetic positions to ENU around its configured swarm origin, and
+ignores them (counted as ``no_origin``) when it has none.
 
 Receivers drop malformed datagrams (size, magic, CRC, non-finite numbers), replays (a
 sequence number not newer than the last one from that id, in serial-number arithmetic
@@ -28,6 +33,7 @@ from typing import Any
 log = logging.getLogger(__name__)
 
 MAGIC = b"SVB1"
+GEODETIC = 0x80
 _BODY = struct.Struct("<4s16sId3d3ffB")
 _CRC = struct.Struct("<I")
 SIZE = _BODY.size + _CRC.size
@@ -42,6 +48,7 @@ class Beacon:
     position: tuple[float, ...]
     velocity: tuple[float, ...]
     radius: float
+    geodetic: bool = False
 
 
 def encode(b: Beacon) -> bytes:
@@ -49,7 +56,8 @@ def encode(b: Beacon) -> bytes:
     pos = tuple(b.position) + (0.0,) * (3 - dim)
     vel = tuple(b.velocity) + (0.0,) * (3 - dim)
     raw = b.id.encode()[:16]
-    body = _BODY.pack(MAGIC, raw, b.seq & 0xFFFFFFFF, b.time_s, *pos, *vel, b.radius, dim)
+    flags = dim | (GEODETIC if b.geodetic else 0)
+    body = _BODY.pack(MAGIC, raw, b.seq & 0xFFFFFFFF, b.time_s, *pos, *vel, b.radius, flags)
     return body + _CRC.pack(zlib.crc32(body))
 
 
@@ -61,8 +69,14 @@ def decode(data: bytes) -> Beacon | None:
     (crc,) = _CRC.unpack(data[_BODY.size :])
     if zlib.crc32(body) != crc:
         return None
-    magic, raw, seq, t, px, py, pz, vx, vy, vz, radius, dim = _BODY.unpack(body)
-    if magic != MAGIC or dim not in (2, 3):
+    magic, raw, seq, t, px, py, pz, vx, vy, vz, radius, flags = _BODY.unpack(body)
+    dim = flags & 0x7F
+    geodetic = bool(flags & GEODETIC)
+    if (
+        magic != MAGIC
+        or dim not in (2, 3)
+        or (geodetic and (dim != 3 or abs(px) > 90 or abs(py) > 180))
+    ):
         return None
     nums = (t, px, py, pz, vx, vy, vz, radius)
     if not all(math.isfinite(x) for x in nums) or radius <= 0.0:
@@ -73,7 +87,7 @@ def decode(data: bytes) -> Beacon | None:
         return None
     if not ident:
         return None
-    return Beacon(ident, seq, t, (px, py, pz)[:dim], (vx, vy, vz)[:dim], radius)
+    return Beacon(ident, seq, t, (px, py, pz)[:dim], (vx, vy, vz)[:dim], radius, geodetic)
 
 
 def newer(seq: int, last: int) -> bool:
@@ -88,11 +102,13 @@ class Neighbours:
 
     own_id: str
     max_age_s: float = 1.0
+    origin: Any = None  # frames.GeoOrigin: converts geodetic beacons to swarm ENU
     latest: dict[str, tuple[Beacon, float]] = field(default_factory=dict)
     received: int = 0
     malformed: int = 0
     replayed: int = 0
     stale_dropped: int = 0
+    no_origin: int = 0
 
     def accept(self, data: bytes, now: float | None = None) -> Beacon | None:
         now = time.monotonic() if now is None else now
@@ -106,6 +122,13 @@ class Neighbours:
         if prev is not None and not newer(b.seq, prev[0].seq):
             self.replayed += 1
             return None
+        if b.geodetic:
+            if self.origin is None:
+                self.no_origin += 1
+                return None
+            from dataclasses import replace
+
+            b = replace(b, position=self.origin.to_enu(*b.position), geodetic=False)
         self.received += 1
         self.latest[b.id] = (b, now)
         return b
@@ -124,7 +147,7 @@ class Neighbours:
 
     def counters(self) -> dict[str, int]:
         return {"received": self.received, "malformed": self.malformed, "replayed": self.replayed,
-                "stale_dropped": self.stale_dropped}  # fmt: skip
+                "stale_dropped": self.stale_dropped, "no_origin": self.no_origin}  # fmt: skip
 
 
 def parse_address(text: str, name: str) -> tuple[str, int]:

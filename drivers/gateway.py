@@ -352,7 +352,12 @@ class Gateway:
             action = "velocity"
         self.last_velocity = v
         if self.beacons is not None:
-            self.beacons.publish(st.position_enu_m, st.velocity_enu_m_s, self.cfg.radius_m)
+            fix = self.vehicle.geodetic() if self.neighbours.origin is not None else None
+            if fix is not None:
+                # With a swarm origin: send the GPS fix; receivers convert it themselves.
+                self.beacons.publish(fix, st.velocity_enu_m_s, self.cfg.radius_m, geodetic=True)
+            else:
+                self.beacons.publish(st.position_enu_m, st.velocity_enu_m_s, self.cfg.radius_m)
         rec.update(
             action=action, source=source, status=answer["status"], latency_ms=round(latency_ms, 3),
             position=[round(x, 3) for x in st.position_enu_m], velocity=[round(x, 3) for x in st.velocity_enu_m_s],

@@ -232,6 +232,9 @@ class MavlinkVehicle(Vehicle):
     def state(self) -> VehicleState | None:
         return self._state
 
+    def geodetic(self) -> tuple[float, float, float] | None:
+        return self._geodetic
+
     def link_alive(self) -> bool:
         return time.monotonic() - self._last_hb <= self.link_timeout
 

@@ -121,7 +121,7 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
                 log.info(
                     "takeoff to %.1f m: result %s", s.takeoff_m, await vehicle.takeoff(s.takeoff_m)
                 )
-        neighbours = Neighbours(s.id, max_age_s=max(3.0 / s.rate_hz, 0.5))
+        neighbours = Neighbours(s.id, max_age_s=max(3.0 / s.rate_hz, 0.5), origin=origin)
         if listen is not None or targets:
             link = await BeaconLink.open(neighbours, listen or ("0.0.0.0", 0), targets)
         if s.service:

@@ -53,6 +53,10 @@ class Vehicle(ABC):
     async def stop_commanding(self) -> None:
         """Send no more motion commands: the autopilot's own failsafe takes over."""
 
+    def geodetic(self) -> tuple[float, float, float] | None:
+        """The GPS fix (lat [deg], lon [deg], alt [m]) if the vehicle has one."""
+        return None
+
     def status(self) -> dict[str, Any]:
         """Vehicle flags worth logging (flying, emergency, battery...), if any."""
         return {}

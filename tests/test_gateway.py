@@ -57,7 +57,13 @@ def test_beacons_malformed_replayed_stale():
     assert (
         nb.accept(encode(Beacon("d1", 1, time.time(), (0, 0, 0), (0, 0, 0), 0.5)), now=0.3) is None
     )  # own echo
-    assert nb.counters() == {"received": 1, "malformed": 3, "replayed": 2, "stale_dropped": 0}
+    assert nb.counters() == {
+        "received": 1,
+        "malformed": 3,
+        "replayed": 2,
+        "stale_dropped": 0,
+        "no_origin": 0,
+    }
     assert [x.id for x in nb.current(now=0.5)] == ["d2"]
     assert nb.current(now=2.0) == [] and nb.stale_dropped == 1
     assert newer(3, 0xFFFFFFF0) and not newer(0xFFFFFFF0, 3)  # sequence numbers wrap
@@ -394,3 +400,16 @@ def test_mavlink_mode_arm_takeoff_land_are_acknowledged():
     assert [c for c in cmds if c != 511] == [176, 400, 22, 21]
     takeoff = next(p for c, p in fake.commands if c == 22)
     assert takeoff[6] == pytest.approx(5.0) and armed
+
+
+def test_geodetic_beacons_are_converted_around_the_swarm_origin():
+    origin = GeoOrigin(47.3977, 8.5456, 488.0)
+    lat, lon, alt = origin.to_geodetic(30.0, -12.0, 15.0)
+    data = encode(
+        Beacon("g2", 1, time.time(), (lat, lon, alt), (1.0, 0.0, 0.0), 0.5, geodetic=True)
+    )
+    with_origin = Neighbours("g1", origin=origin)
+    b = with_origin.accept(data, now=0.0)
+    assert b is not None and b.position == pytest.approx((30.0, -12.0, 15.0), abs=1e-6)
+    without = Neighbours("g3")
+    assert without.accept(data, now=0.0) is None and without.no_origin == 1
