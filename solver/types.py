@@ -274,8 +274,9 @@ class Selection:
     Attributes:
         velocity: the selected velocity [m/s].
         status: how it was obtained (:class:`Status`).
-        solver: the backend that produced it (``grid`` / ``relaxed`` answers name the
-            fallback that did).
+        solver: the backend asked for the QP (``exact`` when the built-in solver stood in
+            for a failed or wrong external one; ``grid`` for the grid-first mode); the
+            status says which step of the fallback chain produced the velocity.
         method: the VO method used.
         solve_time_us: wall time of the selection, constraint building included [us].
         n_constraints: half-spaces in the problem (limits, obstacles, neighbours).
