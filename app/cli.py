@@ -416,7 +416,16 @@ def bench_http(
 
 
 def main() -> None:
-    app()
+    import os
+
+    try:
+        app()
+    except Exception as exc:  # a defect: one line for the user, the trace on request
+        if os.environ.get("SWARMVO_DEBUG") == "1":
+            raise
+        typer.echo(f"swarmvo: internal error: {type(exc).__name__}: {exc} "
+                   "(run with SWARMVO_DEBUG=1 for the traceback)", err=True)  # fmt: skip
+        raise SystemExit(1) from None
 
 
 if __name__ == "__main__":

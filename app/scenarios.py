@@ -78,7 +78,7 @@ class AvoidanceSpec(_M):
     obstacle_time_horizon: PosFloat | None = None
     neighbor_distance: PosFloat = 15.0
     max_neighbors: Annotated[int, Field(ge=0, le=1000)] = 10
-    safety_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    safety_margin: Annotated[float, Field(ge=0, le=1e7, allow_inf_nan=False)] = 0.0
     max_acceleration: PosFloat | None = None
     max_vertical_speed: PosFloat | None = None
     altitude_min: Finite | None = None

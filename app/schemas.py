@@ -14,9 +14,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from solver.types import Agent, Neighbor, Obstacle, Options, Selection
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+#: Largest magnitude accepted for any number [m, m/s, s]: 10,000 km, far beyond any swarm,
+#: and small enough that no product of two overflows.
+LIMIT = 1e7
+Finite = Annotated[float, Field(allow_inf_nan=False, ge=-LIMIT, le=LIMIT)]
 Vec = Annotated[list[Finite], Field(min_length=2, max_length=3)]
-PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+PosFloat = Annotated[float, Field(gt=0, le=LIMIT, allow_inf_nan=False)]
 
 #: Default cap on neighbours + obstacles of one request (the service's is a setting).
 MAX_NEIGHBORS = 1000
@@ -66,7 +69,7 @@ class OptionsIn(_Model):
     time_horizon: PosFloat = Field(5.0, description="[s]")
     obstacle_time_horizon: PosFloat | None = Field(None, description="[s]; default time_horizon")
     time_step: PosFloat = Field(0.1, description="[s]")
-    safety_margin: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+    safety_margin: Annotated[float, Field(ge=0, le=LIMIT, allow_inf_nan=False)] = Field(
         0.0, description="[m]"
     )
     max_acceleration: PosFloat | None = Field(None, description="[m/s^2]")

@@ -112,3 +112,14 @@ def test_bearer_token(tmp_path):
 def test_openapi_document_is_current():
     committed = (Path(__file__).parents[1] / "openapi" / "openapi.json").read_text()
     assert committed == document(), "regenerate with `make openapi` and commit"
+
+
+def test_absurd_magnitudes_are_refused(client):
+    req = json.loads(json.dumps(REQ))
+    req["agent"]["max_speed"] = 1e300
+    r = client.post("/avoid", json=req)
+    assert r.status_code == 422 and "agent.max_speed" in r.json()["detail"]
+    req = json.loads(json.dumps(REQ))
+    req["neighbors"][0]["position"] = [1e12, 0]
+    r = client.post("/avoid", json=req)
+    assert r.status_code == 422 and "neighbors.0.position.0" in r.json()["detail"]

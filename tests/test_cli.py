@@ -61,3 +61,20 @@ def test_console_script_runs():
         [sys.executable, "-m", "app.cli", "--help"], capture_output=True, text=True, timeout=60
     )
     assert p.returncode == 0 and "avoid" in p.stdout and "bench" in p.stdout
+
+
+def test_unexpected_errors_are_one_line(monkeypatch, capsys):
+    import pytest
+
+    import app.cli as cli
+
+    def boom(*a, **k):
+        raise RuntimeError("kaboom")
+
+    monkeypatch.setattr(cli, "app", boom)
+    monkeypatch.delenv("SWARMVO_DEBUG", raising=False)
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    assert e.value.code == 1
+    err = capsys.readouterr().err
+    assert "internal error: RuntimeError: kaboom" in err and "Traceback" not in err
