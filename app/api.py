@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 from fastapi import APIRouter, Body, Request, Response
 from fastapi.responses import FileResponse
 
@@ -97,7 +98,7 @@ async def avoid(req: AvoidRequest, request: Request) -> dict[str, Any]:
 
 @avoid_router.post("/avoid/batch", response_model=AvoidBatchResponse, responses=ERRORS,
                    summary="Safe velocities for a whole swarm; neighbours found server-side")  # fmt: skip
-async def avoid_batch(req: AvoidBatchRequest, request: Request) -> dict[str, Any]:
+async def avoid_batch(req: AvoidBatchRequest, request: Request) -> Response:
     cfg = request.app.state.settings
     if len(req.agents) > cfg.max_agents:
         raise BadRequest(
@@ -143,10 +144,11 @@ async def avoid_batch(req: AvoidBatchRequest, request: Request) -> dict[str, Any
     for status, n in counts.items():
         if n:
             m.answers.labels(status).inc(n)
-    return {
+    vel = (np.asarray(velocities, dtype=float) + 0.0).tolist()  # + 0.0: no -0.0 in JSON
+    body = {
         "answers": [
-            {"id": a.id, "velocity": [float(x) + 0.0 for x in v], "status": s}
-            for a, v, s in zip(req.agents, velocities, names, strict=True)
+            {"id": a.id, "velocity": v, "status": s}
+            for a, v, s in zip(req.agents, vel, names, strict=True)
         ],
         "status_counts": counts,
         "solver": registry.resolve(opts.solver).name if opts.solver != "grid" else "grid",  # type: ignore[union-attr]
@@ -155,6 +157,9 @@ async def avoid_batch(req: AvoidBatchRequest, request: Request) -> dict[str, Any
         "neighbor_us": nb_us,
         "build_us": build_us,
     }
+    # Built here to the documented AvoidBatchResponse; re-validating 1000 answers would
+    # cost more than the selection itself.
+    return Response(orjson.dumps(body), media_type="application/json")
 
 
 def _job_out(request: Request, store: JobStore, job: Any) -> dict[str, Any]:

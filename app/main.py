@@ -128,7 +128,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             runner.stop()
 
-    def require_token(request: Request) -> None:
+    async def require_token(request: Request) -> None:
         if not cfg.token or request.url.path in OPEN_PATHS:
             return
         scheme, _, value = request.headers.get("authorization", "").partition(" ")

@@ -7,12 +7,14 @@ reported as ``field.path: message`` strings.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Sequence
+from functools import lru_cache
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from solver.types import Agent, Neighbor, Obstacle, Options, Selection
+from solver.types import Agent, Neighbor, Obstacle, Options, Selection, trusted
 
 #: Largest magnitude accepted for any number [m, m/s, s]: 10,000 km, far beyond any swarm,
 #: and small enough that no product of two overflows.
@@ -140,22 +142,27 @@ class AvoidResponse(BaseModel):
 
 
 def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Obstacle], Options]:
-    """Solver value types from a validated request (may raise ValueError naming a field)."""
+    """Solver value types from a validated request (may raise ValueError naming a field).
+
+    The request was validated by pydantic (finite, in range, one dimension), so the value
+    objects are built without re-checking every number (``solver.types.trusted``)."""
     a = req.agent
     d = len(a.position)
-    zero = [0.0] * d
-    agent = Agent(
+    zero = (0.0,) * d
+    agent = trusted(
+        Agent,
         position=tuple(a.position),
-        velocity=tuple(a.velocity or zero),
+        velocity=tuple(a.velocity) if a.velocity else zero,
         preferred_velocity=tuple(a.preferred_velocity),
         radius=a.radius,
         max_speed=a.max_speed,
         priority=a.priority,
     )
     neighbors = [
-        Neighbor(
+        trusted(
+            Neighbor,
             position=tuple(nb.position),
-            velocity=tuple(nb.velocity or zero),
+            velocity=tuple(nb.velocity) if nb.velocity else zero,
             radius=nb.radius,
             cooperative=nb.cooperative,
             priority=nb.priority,
@@ -163,35 +170,30 @@ def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Obstacle],
         )
         for nb in req.neighbors
     ]
-    obstacles = [Obstacle(position=tuple(ob.position), radius=ob.radius) for ob in req.obstacles]
+    obstacles = [
+        trusted(Obstacle, position=tuple(ob.position), radius=ob.radius) for ob in req.obstacles
+    ]
     return agent, neighbors, obstacles, to_options(req.options)
 
 
 def to_options(o: OptionsIn) -> Options:
-    """Solver options from request options (swarm options carry the neighbour search)."""
-    extra: dict[str, Any] = {}
-    if isinstance(o, SwarmOptionsIn):
-        extra = {"neighbor_distance": o.neighbor_distance, "max_neighbors": o.max_neighbors}
-    return Options(
-        method=o.method,
-        solver=o.solver,
-        time_horizon=o.time_horizon,
-        obstacle_time_horizon=o.obstacle_time_horizon,
-        time_step=o.time_step,
-        safety_margin=o.safety_margin,
-        max_acceleration=o.max_acceleration,
-        max_vertical_speed=o.max_vertical_speed,
-        altitude_min=o.altitude_min,
-        altitude_max=o.altitude_max,
-        weights=tuple(o.weights) if o.weights else None,
-        fallback=tuple(o.fallback),
-        grid_rings=o.grid_rings,
-        grid_directions=o.grid_directions,
-        report_radius_factor=o.report_radius_factor,
-        report_extension=o.report_extension,
-        report_grid_step=o.report_grid_step,
-        **extra,
+    """Solver options from request options (swarm options carry the neighbour search).
+
+    Most requests repeat the same options: the validated Options are cached by value."""
+    items = tuple(
+        sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in o.model_dump().items())
     )
+    return _options(items, isinstance(o, SwarmOptionsIn))
+
+
+@lru_cache(maxsize=256)
+def _options(items: tuple[tuple[str, Any], ...], swarm: bool) -> Options:
+    o = dict(items)
+    keys = {f.name for f in dataclasses.fields(Options)}
+    if not swarm:
+        o.pop("neighbor_distance", None)
+        o.pop("max_neighbors", None)
+    return Options(**{k: v for k, v in o.items() if k in keys})
 
 
 def format_errors(errors: Iterable[Any]) -> str:

@@ -319,3 +319,31 @@ def vo_hit(pp, pw, ww, r2, tau):
         return False
     t = min(pw / ww, tau)
     return pp - 2.0 * t * pw + t * t * ww < r2
+
+
+@njit
+def min_time_to_contact(P, V, RR, margin, v):
+    """Earliest t >= 0 with |P[j] - (v - V[j]) t| = RR[j] - margin over the pairs in use
+    (RR > 0); 0 if one overlaps already, inf if none ever touches [s]."""
+    best = math.inf
+    d = v.shape[0]
+    for j in range(P.shape[0]):
+        if RR[j] <= 0.0:
+            continue
+        r = RR[j] - margin
+        a = 0.0
+        b = 0.0
+        c = -r * r
+        for k in range(d):
+            x = v[k] - V[j, k]
+            a += x * x
+            b += P[j, k] * x
+            c += P[j, k] * P[j, k]
+        if c <= 0.0:
+            return 0.0
+        disc = b * b - a * c
+        if a > 0.0 and disc >= 0.0 and b > 0.0:
+            t = (b - math.sqrt(disc)) / a
+            if 0.0 <= t < best:
+                best = t
+    return best

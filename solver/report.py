@@ -192,13 +192,12 @@ def report_batch(
     return report_core(V, VP, S, pair_p, pair_v, pair_r, valid, opts)
 
 
-def _ttc(p: Array, x: Array, r: Array) -> float | None:
-    from .geometry import time_to_collision
+def _ttc(p: Array, pv: Array, r: Array, v: Array) -> float | None:
+    from ._geom_kernels import min_time_to_contact
 
-    if p.shape[0] == 0:
-        return None
-    t = float(np.min(time_to_collision(p, x, r)))
-    return None if np.isinf(t) else t
+    t = min_time_to_contact(np.ascontiguousarray(p), np.ascontiguousarray(pv), np.ascontiguousarray(r), 0.0,
+                            np.ascontiguousarray(v, dtype=float))  # fmt: skip
+    return None if np.isinf(t) else float(t)
 
 
 def select_report(
@@ -236,6 +235,6 @@ def select_report(
         solve_time_us=(time.perf_counter() - t0) * 1e6,
         n_constraints=J,
         active=(),
-        min_time_to_collision=_ttc(pair_p[0], vel - pair_v[0], pair_r[0]),
+        min_time_to_collision=_ttc(pair_p[0], pair_v[0], pair_r[0], vel),
         diagnostics={},
     )

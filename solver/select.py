@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _kernels as K
+from ._geom_kernels import min_time_to_contact
 from .backends import registry
 from .backends.base import Backend, BackendResult
 from .constraints import (
@@ -37,7 +38,6 @@ from .constraints import (
     build_constraints,
     unit_ball_grid,
 )
-from .geometry import time_to_collision
 from .neighbors import find_neighbors
 from .types import STATUS_BY_CODE, Agent, Neighbor, Obstacle, Options, Selection, Status
 
@@ -129,14 +129,9 @@ def _active(cs: ConstraintSet, v: Array) -> tuple[str, ...]:
 def min_time_to_collision(batch: ConstraintBatch, i: int, v: Array, margin: float) -> float | None:
     """Earliest contact of agent i at velocity v [s] if the others keep their velocities
     (physical radii: the safety margin is taken off); None if there is none."""
-    use = batch.vo_radius[i] > 0.0
-    if not np.any(use):
-        return None
-    t = time_to_collision(
-        batch.vo_pos[i][use], v - batch.vo_vel[i][use], batch.vo_radius[i][use] - margin
-    )
-    tmin = float(np.min(t))
-    return None if math.isinf(tmin) else tmin
+    t = min_time_to_contact(batch.vo_pos[i], batch.vo_vel[i], batch.vo_radius[i], margin,
+                            np.ascontiguousarray(v, dtype=float))  # fmt: skip
+    return None if math.isinf(t) else float(t)
 
 
 def select_velocity(

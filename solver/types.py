@@ -7,6 +7,7 @@ Every constructor validates its input and raises ``ValueError`` naming the field
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -27,6 +28,16 @@ class Status(str, Enum):
 
 
 STATUS_BY_CODE = (Status.OPTIMAL, Status.GRID, Status.RELAXED, Status.STOP)
+
+
+def trusted(cls: Any, **fields: Any) -> Any:
+    """An instance of a frozen value class from fields already validated elsewhere (the
+    HTTP edge validates with pydantic): skips ``__post_init__``'s checks. Vectors must be
+    tuples of floats of one dimension; numbers in range."""
+    obj = object.__new__(cls)
+    for f in dataclasses.fields(cls):
+        object.__setattr__(obj, f.name, fields.get(f.name, f.default))
+    return obj
 
 
 def vector(value: Any, name: str, dim: int | None = None) -> tuple[float, ...]:
