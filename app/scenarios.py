@@ -14,6 +14,7 @@ field.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import inspect
 import itertools
 import json
@@ -27,9 +28,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from solver.sim import SwarmSpec
 from solver.sim.generators import generate
-from solver.types import Options
 
-from .schemas import Finite, PosFloat, Vec, check_dimension, format_validation_error
+from .schemas import (
+    PosFloat,
+    SwarmOptionsIn,
+    Vec,
+    check_dimension,
+    format_validation_error,
+    to_options,
+)
 
 MAX_AGENTS = 100_000
 MAX_RUNS = 1_000_000
@@ -71,25 +78,19 @@ class ObstacleSpec(_M):
     radius: PosFloat
 
 
-class AvoidanceSpec(_M):
-    method: Literal["orca", "vo", "rvo", "report"] = "orca"
-    solver: str = "auto"
-    time_horizon: PosFloat = 5.0
-    obstacle_time_horizon: PosFloat | None = None
-    neighbor_distance: PosFloat = 15.0
+class AvoidanceSpec(SwarmOptionsIn):
+    """The request options plus the neighbour search; the scenario's ``dt`` is the time step."""
+
     max_neighbors: Annotated[int, Field(ge=0, le=1000)] = 10
-    safety_margin: Annotated[float, Field(ge=0, le=1e7, allow_inf_nan=False)] = 0.0
-    max_acceleration: PosFloat | None = None
-    max_vertical_speed: PosFloat | None = None
-    altitude_min: Finite | None = None
-    altitude_max: Finite | None = None
-    weights: Annotated[list[PosFloat], Field(min_length=2, max_length=3)] | None = None
-    fallback: Annotated[list[Literal["grid", "relaxed"]], Field(max_length=2)] = ["grid", "relaxed"]
-    grid_rings: Annotated[int, Field(ge=1, le=64)] = 12
-    grid_directions: Annotated[int, Field(ge=0, le=2048)] = 0
-    report_radius_factor: PosFloat = 1.5
-    report_extension: Annotated[float, Field(ge=0, le=100, allow_inf_nan=False)] = 3.0
-    report_grid_step: Annotated[float, Field(ge=0.01, le=100, allow_inf_nan=False)] = 0.5
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_time_step(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "time_step" in data:
+            raise ValueError(
+                "time_step: the scenario's dt is its time step; remove avoidance.time_step"
+            )
+        return data
 
     @field_validator("solver")
     @classmethod
@@ -299,28 +300,7 @@ def to_spec(run: dict[str, Any]) -> SwarmSpec:
             wcount[i] = len(pts)
             # Pad with the goal, so that indexing past the count stays at the goal.
             waypoints[i, len(pts) :] = pts[-1]
-    av = sc.avoidance
-    opts = Options(
-        method=av.method,
-        solver=av.solver,
-        time_horizon=av.time_horizon,
-        obstacle_time_horizon=av.obstacle_time_horizon,
-        time_step=sc.dt,
-        safety_margin=av.safety_margin,
-        max_acceleration=av.max_acceleration,
-        max_vertical_speed=av.max_vertical_speed,
-        altitude_min=av.altitude_min,
-        altitude_max=av.altitude_max,
-        weights=tuple(av.weights) if av.weights else None,
-        fallback=tuple(av.fallback),
-        grid_rings=av.grid_rings,
-        grid_directions=av.grid_directions,
-        neighbor_distance=av.neighbor_distance,
-        max_neighbors=av.max_neighbors,
-        report_radius_factor=av.report_radius_factor,
-        report_extension=av.report_extension,
-        report_grid_step=av.report_grid_step,
-    )
+    opts = dataclasses.replace(to_options(sc.avoidance), time_step=sc.dt)
     zeros = [0.0] * d
     radii = np.array([a.radius for a in sc.agents])
     dyn = sc.dynamics
