@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .scenarios import ScenarioError, expand, to_spec
+from .scenarios import ScenarioError, load, to_spec
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +149,7 @@ def evaluate(
     Raises:
         ScenarioError: invalid file (nothing is run), or an output directory in the way.
     """
-    runs = _load_runs(source)
+    runs = load(source)
     out.mkdir(parents=True, exist_ok=True)
     runs_path = out / "runs.jsonl"
     meta_path = out / "run.json"
@@ -212,16 +212,6 @@ def _json_default(x: Any) -> Any:
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
     raise TypeError(type(x))
-
-
-def _load_runs(source: Path) -> list[Run]:
-    try:
-        doc = json.loads(source.read_text())
-    except OSError as exc:
-        raise ScenarioError(f"{source}: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ScenarioError(f"{source}: not JSON (line {exc.lineno}: {exc.msg})") from None
-    return expand(doc)
 
 
 def _execute(

@@ -19,10 +19,6 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 REPORT_PAIRS_SUCCESS = 0.9993  # section 6.3.1: 7 collisions in 10,000 (spawn grazes)
 
 
-def _by(summary: dict[str, Any], key: str) -> dict[Any, dict[str, Any]]:
-    return {g["labels"][key]: g for g in summary.get("groups", [])}
-
-
 def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     started = time.strftime("%Y-%m-%d %H:%M %Z")

@@ -5,7 +5,7 @@ Every cycle (default 10 Hz):
 1. own state from the vehicle; none yet, or older than ``state_timeout_s`` -> hover;
    the vehicle link lost -> stop commanding motion (its autopilot's failsafe takes over)
    and log it, once;
-2. neighbours from the beacons (states older than ``beacon_max_age_s`` dropped);
+2. neighbours from the beacons (states older than ``Neighbours.max_age_s`` dropped);
 3. the preferred velocity from the mission (waypoints, or a pass-through velocity),
    turned right when a neighbour is ahead and the drone has been blocked: the
    simulator's deadlock remedy (``solver.sim.engine``), so that jams become roundabouts;
@@ -202,9 +202,7 @@ class GatewayConfig:
     radius_m: float = 0.5
     max_speed_m_s: float = 3.0
     rate_hz: float = 10.0
-    service_timeout_s: float = 0.05
     state_timeout_s: float = 0.5
-    beacon_max_age_s: float = 1.0
     options: dict[str, Any] = field(default_factory=lambda: {"time_horizon": 3.0, "time_step": 0.1})
     geofence: Geofence | None = None
     duration_s: float | None = None
@@ -370,6 +368,11 @@ class Gateway:
         return rec
 
     async def run(self) -> dict[str, Any]:
+        from solver.select import warmup
+
+        # Compile/load the kernels now: the local fallback must answer within a cycle
+        # from the first one, not after a compile in the middle of a flight.
+        warmup()
         period = 1.0 / self.cfg.rate_hz
         start = time.monotonic()
         next_t = start

@@ -131,7 +131,6 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
 
             lidar = LidarReader(s.lidar).start()
         cfg = GatewayConfig(id=s.id, radius_m=s.radius_m, max_speed_m_s=s.max_speed_m_s, rate_hz=s.rate_hz,
-                            service_timeout_s=s.timeout_ms / 1e3,
                             options={"time_horizon": s.time_horizon_s, "time_step": 1.0 / s.rate_hz,
                                      "safety_margin": s.safety_margin_m},
                             geofence=fence, duration_s=s.duration_s, stop_at_goal=s.stop_at_goal)  # fmt: skip
@@ -139,7 +138,7 @@ async def run_gateway(s: GatewaySettings, started: float | None = None) -> dict[
         install_signal_handlers(gw)
         from solver.select import warmup
 
-        warmup()  # the local fallback must answer within a cycle from the first one
+        warmup()  # counted in the start-up time: the first cycle answers at once
         startup_ms = (time.monotonic() - t_start) * 1e3
         if log_file is not None:
             log_file.write(json.dumps({"id": s.id, "event": "start", "startup_ms": round(startup_ms, 1),

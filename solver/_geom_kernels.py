@@ -322,9 +322,38 @@ def vo_hit(pp, pw, ww, r2, tau):
 
 
 @njit
+def contact_time(a, b, c):
+    """Earliest t >= 0 with |p - x t| = r, from a = |x|^2, b = p.x, c = |p|^2 - r^2:
+    0 if already overlapping, inf if never [s]."""
+    if c <= 0.0:
+        return 0.0
+    disc = b * b - a * c
+    if a > 0.0 and disc >= 0.0 and b > 0.0:
+        t = (b - math.sqrt(disc)) / a
+        if t >= 0.0:
+            return t
+    return math.inf
+
+
+@njit
+def contact_times_flat(P, X, R, OUT):
+    """OUT[i] = contact_time of pair i (relative position P[i], velocity X[i], radius R[i])."""
+    m, d = P.shape
+    for i in range(m):
+        a = 0.0
+        b = 0.0
+        c = -R[i] * R[i]
+        for k in range(d):
+            a += X[i, k] * X[i, k]
+            b += P[i, k] * X[i, k]
+            c += P[i, k] * P[i, k]
+        OUT[i] = contact_time(a, b, c)
+
+
+@njit
 def min_time_to_contact(P, V, RR, margin, v):
-    """Earliest t >= 0 with |P[j] - (v - V[j]) t| = RR[j] - margin over the pairs in use
-    (RR > 0); 0 if one overlaps already, inf if none ever touches [s]."""
+    """Earliest contact_time at velocity v over the pairs in use (RR > 0), radii less the
+    margin, neighbours keeping their velocities V [s]."""
     best = math.inf
     d = v.shape[0]
     for j in range(P.shape[0]):
@@ -339,11 +368,5 @@ def min_time_to_contact(P, V, RR, margin, v):
             a += x * x
             b += P[j, k] * x
             c += P[j, k] * P[j, k]
-        if c <= 0.0:
-            return 0.0
-        disc = b * b - a * c
-        if a > 0.0 and disc >= 0.0 and b > 0.0:
-            t = (b - math.sqrt(disc)) / a
-            if 0.0 <= t < best:
-                best = t
+        best = min(best, contact_time(a, b, c))
     return best

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ._geom_kernels import closest_boundary_flat, vo_hits_flat
+from ._geom_kernels import closest_boundary_flat, contact_times_flat, vo_hits_flat
 
 Array = NDArray[np.float64]
 
@@ -95,14 +95,7 @@ def in_truncated_vo(
 
 def time_to_collision(p: Array, x: Array, radius: Array | float) -> Array:
     """Earliest t >= 0 at which |p - x t| = radius; 0 if overlapping, inf if never [s]."""
-    p = np.asarray(p, dtype=float)
-    x = np.asarray(x, dtype=float)
-    R = np.asarray(radius, dtype=float)
-    a = np.einsum("...i,...i->...", x, x)
-    b = np.einsum("...i,...i->...", p, x)
-    c = np.einsum("...i,...i->...", p, p) - R * R
-    disc = b * b - a * c
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = (b - np.sqrt(np.maximum(disc, 0.0))) / np.where(a > 0.0, a, 1.0)
-    hit = (a > 0.0) & (disc >= 0.0) & (b > 0.0)
-    return np.where(c <= 0.0, 0.0, np.where(hit & (t >= 0.0), t, np.inf))
+    shape, (P, X, R) = _flat(p, x, radius)
+    out = np.empty(P.shape[0])
+    contact_times_flat(P, X, R, out)
+    return out.reshape(shape[:-1])

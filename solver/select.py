@@ -225,9 +225,15 @@ def select_velocity(
     )
 
 
+_WARM = False
+
+
 def warmup() -> None:
     """Load (or compile) every kernel once, so the first real answer is not the one that
-    pays for it: a 2D and a 3D problem through the whole chain."""
+    pays for it: a 2D and a 3D problem through the whole chain. Later calls return at once."""
+    global _WARM
+    if _WARM:
+        return
     for d in (2, 3):
         z = (0.0,) * d
         ahead = (1.0,) + (0.0,) * (d - 1)
@@ -237,6 +243,7 @@ def warmup() -> None:
         for nbs in ([far], [near, far]):
             select_velocity(agent, nbs, [Obstacle((0.0, 3.0) + (0.0,) * (d - 2), 0.5)])
             select_velocity(agent, nbs, options=Options(solver="grid"))
+    _WARM = True
 
 
 @dataclass(frozen=True, eq=False)

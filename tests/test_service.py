@@ -3,7 +3,6 @@ time budget, a real uvicorn on loopback, and bad inputs."""
 
 import http.client
 import json
-import math
 import multiprocessing
 import socket
 import threading
@@ -263,4 +262,3 @@ def test_bad_inputs_each_get_their_4xx(client):
     for r, code, field in cases:
         assert r.status_code == code, (field, r.status_code, r.text[:200])
         assert field in r.json()["detail"], (field, r.json())
-    assert not math.isnan(0.0)
