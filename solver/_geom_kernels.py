@@ -218,40 +218,46 @@ def closest_boundary_flat(P, X, R, INV_TAU, INV_DT, TB, U, NRM):
 
 
 @njit
-def _pair_row(
-    method, d, px, py, pz, va, vp, vb0, vb1, vb2, R, al, inv_tau, inv_dt, tb0, tb1, tb2, out_n
-):
-    """One pair's half-space: writes the unit normal into out_n, returns the offset.
+def vec(a, i, d):
+    """Row i of an (m, d) array as a 3-tuple (z = 0 in 2D): the kernels' small vectors are
+    tuples, passed by value, so the per-pair helpers take no array views."""
+    return (a[i, 0], a[i, 1], a[i, 2] if d == 3 else 0.0)
 
-    va, vp: the agent's current and preferred velocities (length d); vb*: the other's
-    velocity. ORCA linearises at the current velocity and moves by al * u; VO at the
-    preferred velocity by u; RVO at the preferred velocity by al * u, in the space where
+
+@njit
+def vec1(a, d):
+    """A length-d array as a 3-tuple (z = 0 in 2D)."""
+    return (a[0], a[1], a[2] if d == 3 else 0.0)
+
+
+@njit
+def _pair_row(method, d, p, va, vp, vb, R, al, inv_tau, inv_dt, tb):
+    """One pair's half-space: (offset, unit normal), vectors as 3-tuples (z = 0 in 2D).
+
+    p: the other's position relative to the agent; va, vp: the agent's current and
+    preferred velocities; vb: the other's velocity; tb: the tie-break direction. ORCA
+    linearises at the current velocity and moves by al * u; VO at the preferred velocity
+    by u; RVO at the preferred velocity by al * u, in the space where
     (v - vA) / al + vA - vB is the relative velocity.
     """
     if method == METHOD_VO:
         al = 1.0
-    vb = (vb0, vb1, vb2)
     if method == METHOD_ORCA:
-        x0, x1, x2 = va[0] - vb0, va[1] - vb1, (va[2] - vb2) if d == 3 else 0.0
-        r0, r1, r2 = va[0], va[1], va[2] if d == 3 else 0.0
+        x = (va[0] - vb[0], va[1] - vb[1], va[2] - vb[2])
+        r = va
     elif method == METHOD_VO:
-        x0, x1, x2 = vp[0] - vb0, vp[1] - vb1, (vp[2] - vb2) if d == 3 else 0.0
-        r0, r1, r2 = vp[0], vp[1], vp[2] if d == 3 else 0.0
+        x = (vp[0] - vb[0], vp[1] - vb[1], vp[2] - vb[2])
+        r = vp
     else:
-        x0 = (vp[0] - va[0]) / al + va[0] - vb[0]
-        x1 = (vp[1] - va[1]) / al + va[1] - vb[1]
-        x2 = ((vp[2] - va[2]) / al + va[2] - vb[2]) if d == 3 else 0.0
-        r0, r1, r2 = vp[0], vp[1], vp[2] if d == 3 else 0.0
+        x = ((vp[0] - va[0]) / al + va[0] - vb[0], (vp[1] - va[1]) / al + va[1] - vb[1],
+             ((vp[2] - va[2]) / al + va[2] - vb[2]) if d == 3 else 0.0)  # fmt: skip
+        r = vp
     if d == 2:
-        ux, uy, nx, ny = _cb2(px, py, x0, x1, R, inv_tau, inv_dt, tb0, tb1)
-        out_n[0] = nx
-        out_n[1] = ny
-        return nx * (r0 + al * ux) + ny * (r1 + al * uy)
-    ux, uy, uz, nx, ny, nz = _cb3(px, py, pz, x0, x1, x2, R, inv_tau, inv_dt, tb0, tb1, tb2)
-    out_n[0] = nx
-    out_n[1] = ny
-    out_n[2] = nz
-    return nx * (r0 + al * ux) + ny * (r1 + al * uy) + nz * (r2 + al * uz)
+        ux, uy, nx, ny = _cb2(p[0], p[1], x[0], x[1], R, inv_tau, inv_dt, tb[0], tb[1])
+        return nx * (r[0] + al * ux) + ny * (r[1] + al * uy), (nx, ny, 0.0)
+    ux, uy, uz, nx, ny, nz = _cb3(p[0], p[1], p[2], x[0], x[1], x[2], R, inv_tau, inv_dt,
+                                  tb[0], tb[1], tb[2])  # fmt: skip
+    return nx * (r[0] + al * ux) + ny * (r[1] + al * uy) + nz * (r[2] + al * uz), (nx, ny, nz)
 
 
 @njit
@@ -301,7 +307,10 @@ def neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, res
     inv_tau = 1.0 / tau
     inv_dt = 1.0 / dt
     for i in range(n):
-        tb0, tb1, tb2 = tiebreak(pref[i], d)
+        tb = tiebreak(pref[i], d)
+        pi = vec(pos, i, d)
+        va = vec(vel, i, d)
+        vp = vec(pref, i, d)
         for j in range(J):
             r = row0 + j
             c = vo0 + j
@@ -320,18 +329,15 @@ def neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, res
             m = pair_margin(margin, speed[i], speed[k], radius[i], radius[k], dt, d)
             R = radius[i] + radius[k] + m
             al = share(prio[i], prio[k], coop[k], resp[i, j])
-            px = pos[k, 0] - pos[i, 0]
-            py = pos[k, 1] - pos[i, 1]
-            pz = pos[k, 2] - pos[i, 2] if d == 3 else 0.0
-            vb2 = vel[k, 2] if d == 3 else 0.0
-            out_b[i, r] = _pair_row(method, d, px, py, pz, vel[i], pref[i], vel[k, 0], vel[k, 1],
-                                    vb2, R, al, inv_tau, inv_dt, tb0, tb1, tb2, out_N[i, r])  # fmt: skip
-            vo_pos[i, c, 0] = px
-            vo_pos[i, c, 1] = py
+            pk = vec(pos, k, d)
+            p = (pk[0] - pi[0], pk[1] - pi[1], pk[2] - pi[2])
+            vb = vec(vel, k, d)
+            off, nrm = _pair_row(method, d, p, va, vp, vb, R, al, inv_tau, inv_dt, tb)
+            out_b[i, r] = off
             for a in range(d):
-                vo_vel[i, c, a] = vel[k, a]
-            if d == 3:
-                vo_pos[i, c, 2] = pz
+                out_N[i, r, a] = nrm[a]
+                vo_pos[i, c, a] = p[a]
+                vo_vel[i, c, a] = vb[a]
             vo_radius[i, c] = R
             vo_tau[i, c] = tau
             vo_alpha[i, c] = 1.0 if method == METHOD_VO else al
@@ -346,8 +352,11 @@ def obstacle_rows(method, pos, vel, pref, radius, speed, margin, obs_pos, obs_ra
     n, O, d = obs_pos.shape
     inv_tau = 1.0 / tau
     inv_dt = 1.0 / dt
+    rest = (0.0, 0.0, 0.0)
     for i in range(n):
-        tb0, tb1, tb2 = tiebreak(pref[i], d)
+        tb = tiebreak(pref[i], d)
+        va = vec(vel, i, d)
+        vp = vec(pref, i, d)
         for j in range(O):
             r = row0 + j
             for a in range(d):
@@ -363,10 +372,11 @@ def obstacle_rows(method, pos, vel, pref, radius, speed, margin, obs_pos, obs_ra
             m = pair_margin(margin, speed[i], 0.0, radius[i], obs_radius[i, j], dt, d)
             vo_margin[i, j] = m
             R = radius[i] + obs_radius[i, j] + m
-            pz = vo_pos[i, j, 2] if d == 3 else 0.0
-            out_b[i, r] = _pair_row(method, d, vo_pos[i, j, 0], vo_pos[i, j, 1], pz, vel[i],
-                                    pref[i], 0.0, 0.0, 0.0, R, 1.0, inv_tau, inv_dt, tb0, tb1,
-                                    tb2, out_N[i, r])  # fmt: skip
+            p = (vo_pos[i, j, 0], vo_pos[i, j, 1], vo_pos[i, j, 2] if d == 3 else 0.0)
+            off, nrm = _pair_row(method, d, p, va, vp, rest, R, 1.0, inv_tau, inv_dt, tb)
+            out_b[i, r] = off
+            for a in range(d):
+                out_N[i, r, a] = nrm[a]
             vo_radius[i, j] = R
             vo_tau[i, j] = tau
 
@@ -455,24 +465,22 @@ def min_time_to_contact(P, V, RR, MARGIN, v):
 
 
 @njit
-def slot_contact(dim, v, va, P, V, RR, ALPHA, j, MARGIN):
-    """Earliest contact [s] of VO slot j at velocity v, at the physical radius (RR less the
-    slot's margin), under the slot's assumption: a neighbour of share ALPHA[j] < 1 mirrors the
-    agent's change from va with its own share (the reciprocal relative velocity
-    ``(v - va) / alpha + va - V[j]``); with ALPHA[j] = 1 it keeps its velocity V[j].
+def slot_contact(v, va, p, vb, r, alpha):
+    """Earliest contact [s] of a VO slot at velocity v (3-tuples, z = 0 in 2D), at the
+    physical radius r (the slot's radius less its margin), under the slot's assumption: a
+    neighbour of share ``alpha`` < 1 mirrors the agent's change from va with its own share
+    (the reciprocal relative velocity ``(v - va) / alpha + va - vb``); with alpha = 1 it
+    keeps its velocity vb. p: the neighbour's relative position.
 
     A path that only grazes the radius (it gets no deeper than 1e-6 of it: an answer on a
     VO boundary, up to rounding) is not a contact: inf."""
-    r = RR[j] - MARGIN[j]
-    inv = 1.0 / ALPHA[j]
-    a = 0.0
-    b = 0.0
-    pp = 0.0
-    for k in range(dim):
-        x = (v[k] - va[k]) * inv + va[k] - V[j, k]
-        a += x * x
-        b += P[j, k] * x
-        pp += P[j, k] * P[j, k]
+    inv = 1.0 / alpha
+    x0 = (v[0] - va[0]) * inv + va[0] - vb[0]
+    x1 = (v[1] - va[1]) * inv + va[1] - vb[1]
+    x2 = (v[2] - va[2]) * inv + va[2] - vb[2]
+    a = x0 * x0 + x1 * x1 + x2 * x2
+    b = p[0] * x0 + p[1] * x1 + p[2] * x2
+    pp = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
     rs = r * (1.0 - 1e-6)
     if math.isinf(contact_time(a, b, pp - rs * rs)):
         return math.inf
@@ -485,10 +493,12 @@ def safe_horizon(dim, v, va, P, V, RR, ALPHA, TAU, J, MARGIN, tau):
     slot in use (RR > 0) is clear for its own horizon TAU[j]."""
     h = tau
     full = True
+    vt = vec1(v, dim)
+    vat = vec1(va, dim)
     for j in range(J):
         if RR[j] <= 0.0:
             continue
-        t = slot_contact(dim, v, va, P, V, RR, ALPHA, j, MARGIN)
+        t = slot_contact(vt, vat, vec(P, j, dim), vec(V, j, dim), RR[j] - MARGIN[j], ALPHA[j])
         if t < TAU[j]:
             full = False
         h = min(h, t)

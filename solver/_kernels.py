@@ -26,7 +26,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._geom_kernels import _pair_row, safe_horizon, tiebreak, vo_hit
+from ._geom_kernels import _pair_row, safe_horizon, tiebreak, vec, vec1, vo_hit
 from ._jit import njit
 
 EPS = 1e-10  # feasibility tolerance of a half-space [m/s]
@@ -709,8 +709,10 @@ def _rows_at(dim, method, qp, goal, vo, scale, dt, N2, b2):
         for a in range(dim):
             N2[r, a] = qp.N[r, a]
         b2[r] = qp.b[r]
-    tb0, tb1, tb2 = tiebreak(goal.T, dim)
+    tb = tiebreak(goal.T, dim)
     inv_dt = 1.0 / dt
+    va = vec1(goal.V0, dim)
+    vp = vec1(goal.T, dim)
     for j in range(vo.count):
         r = qp.nlim + j
         if vo.RR[j] <= 0.0:
@@ -718,11 +720,11 @@ def _rows_at(dim, method, qp, goal, vo, scale, dt, N2, b2):
                 N2[r, a] = 0.0
             b2[r] = -1.0
             continue
-        pz = vo.P[j, 2] if dim == 3 else 0.0
-        vb2 = vo.V[j, 2] if dim == 3 else 0.0
-        b2[r] = _pair_row(method, dim, vo.P[j, 0], vo.P[j, 1], pz, goal.V0, goal.T, vo.V[j, 0],
-                          vo.V[j, 1], vb2, vo.RR[j], vo.ALPHA[j], 1.0 / (vo.TAU[j] * scale),
-                          inv_dt, tb0, tb1, tb2, N2[r])  # fmt: skip
+        off, nrm = _pair_row(method, dim, vec(vo.P, j, dim), va, vp, vec(vo.V, j, dim), vo.RR[j],
+                             vo.ALPHA[j], 1.0 / (vo.TAU[j] * scale), inv_dt, tb)  # fmt: skip
+        b2[r] = off
+        for a in range(dim):
+            N2[r, a] = nrm[a]
 
 
 @njit
