@@ -206,8 +206,11 @@ def build_batch(
     margin = math.nan if options.safety_margin is None else float(options.safety_margin)
     dt = options.time_step
 
-    normals = np.zeros((n, K, d))
-    offsets = np.full((n, K), -1.0)
+    normals = np.empty((n, K, d))
+    offsets = np.empty((n, K))
+    # Limit rows not in use are padding (N = 0, b = -1); the row kernels write the rest.
+    normals[:, :L] = 0.0
+    offsets[:, :L] = -1.0
 
     if d == 3:
         z = position[:n, 2]
@@ -225,12 +228,16 @@ def build_batch(
             normals[:, 3, 2] = -1.0
             offsets[:, 3] = -(options.altitude_max - z) / tau_alt
 
-    vo_pos = np.zeros((n, O + J, d))
-    vo_vel = np.zeros((n, O + J, d))
-    vo_radius = np.zeros((n, O + J))
-    vo_tau = np.zeros((n, O + J))
-    vo_alpha = np.ones((n, O + J))
-    vo_margin = np.zeros((n, O + J))
+    # The row kernels write every slot they own; obstacles leave vo_vel 0 and vo_alpha 1.
+    vo_pos = np.empty((n, O + J, d))
+    vo_vel = np.empty((n, O + J, d))
+    vo_radius = np.empty((n, O + J))
+    vo_tau = np.empty((n, O + J))
+    vo_alpha = np.empty((n, O + J))
+    vo_margin = np.empty((n, O + J))
+    if O:
+        vo_vel[:, :O] = 0.0
+        vo_alpha[:, :O] = 1.0
 
     method = METHOD_CODE[options.method]
     radius = np.ascontiguousarray(radius, dtype=float)
@@ -267,11 +274,10 @@ def build_batch(
         speed_raised = reach > max_speed
         radii[:, 0] = np.where(speed_raised, reach * (1.0 + 1e-12) + 1e-12, max_speed)
 
-    weights = np.broadcast_to(
-        np.asarray(options.weights if options.weights else (1.0,) * d, dtype=float), (n, d)
-    ).copy()
-    if weights.shape[1] != d:
-        raise ValueError(f"options.weights: has {weights.shape[1]} components, problem is {d}D")
+    if options.weights and len(options.weights) != d:
+        raise ValueError(f"options.weights: has {len(options.weights)} components, problem is {d}D")
+    weights = np.empty((n, d))
+    weights[:] = options.weights if options.weights else 1.0
 
     return ConstraintBatch(
         dim=d,

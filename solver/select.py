@@ -35,6 +35,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -115,11 +116,7 @@ def run_chain(
     n, d = batch.n, batch.dim
     out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                      np.empty(n))  # fmt: skip
-    G = unit_ball_grid(d, options.grid_rings, options.grid_directions)
-    fb = options.fallback
-    opt = K.ChainOptions(G, options.time_step, options.time_horizon, METHOD_CODE[options.method],
-                         force_grid, "shorten" in fb, "grid" in fb, "relaxed" in fb,
-                         "brake" in fb)  # fmt: skip
+    opt = _chain_options(options, d, force_grid)
     qp, balls, goal, vo = _kernel_args(batch)
     K.solve_batch(d, qp, balls, goal, vo, opt, out)
     answered = np.zeros(n, dtype=bool)
@@ -140,8 +137,8 @@ def run_chain(
             out.status[rows] = np.where(full, K.STATUS_OPTIMAL, K.STATUS_RELAXED)
     if batch.scene is not None:
         _scene_horizons(batch, out, options)
-    bad = ~np.all(np.isfinite(out.v), axis=1)
-    if np.any(bad):
+    if not np.isfinite(out.v).all():
+        bad = ~np.all(np.isfinite(out.v), axis=1)
         # Numerically degenerate input: never hand out NaN; brake instead.
         log.warning("non-finite answer for %d agent(s); braking", int(bad.sum()))
         for b in np.flatnonzero(bad).tolist():
@@ -150,6 +147,23 @@ def run_chain(
         out.horizon[bad] = 0.0
         answered[bad] = False
     return ChainResult(out.v, out.status, out.fail, out.horizon, answered)
+
+
+def _chain_options(options: Options, d: int, force_grid: bool) -> Any:
+    """The compiled chain's options, built once per options value (not per call)."""
+    try:
+        return _chain_options_of(options, d, force_grid)
+    except TypeError:  # unhashable: a list where a tuple is expected (trusted input)
+        return _chain_options_of.__wrapped__(options, d, force_grid)
+
+
+@lru_cache(maxsize=64)
+def _chain_options_of(options: Options, d: int, force_grid: bool) -> Any:
+    G = unit_ball_grid(d, options.grid_rings, options.grid_directions)
+    fb = options.fallback
+    return K.ChainOptions(G, options.time_step, options.time_horizon, METHOD_CODE[options.method],
+                          force_grid, "shorten" in fb, "grid" in fb, "relaxed" in fb,
+                          "brake" in fb)  # fmt: skip
 
 
 def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
@@ -544,6 +558,7 @@ def select_velocities(
         raise ValueError(f"cooperative: expected shape ({n},), got {coop.shape}")
     if opts.weights is not None and len(opts.weights) != d:
         raise ValueError(f"options.weights: has {len(opts.weights)} components, problem is {d}D")
+    no_limits = max_turn_rates is None and min_speeds is None and max_climb_angles is None
     turn = _limit_array(max_turn_rates, n, "max_turn_rates", validate)
     stall = _limit_array(min_speeds, n, "min_speeds", validate)
     climb = _limit_array(max_climb_angles, n, "max_climb_angles", validate)
@@ -553,6 +568,8 @@ def select_velocities(
         raise ValueError("max_climb_angles: only for 3D agents")
     if validate and np.any(climb > math.pi / 2):
         raise ValueError("max_climb_angles: must be at most pi/2 rad")
+    limited = (np.zeros(0, dtype=np.int64) if no_limits
+               else np.flatnonzero((turn > 0) | (stall > 0) | (climb > 0)))  # fmt: skip
     if obstacles is None or len(obstacles) == 0:
         OP = np.zeros((0, d))
         OR = np.zeros(0)
@@ -570,7 +587,7 @@ def select_velocities(
     t1 = time.perf_counter()
     if neighbor_states is not None and (neighbors is None or opts.method == "report"):
         raise ValueError("neighbor_states: needs neighbors, and a half-space method")
-    if opts.method == "report" and np.any((turn > 0) | (stall > 0) | (climb > 0)):
+    if opts.method == "report" and limited.size:
         raise ValueError("options.method: 'report' does not take turn/stall/climb limits")
     if opts.method == "report":
         from .report import report_batch
@@ -592,7 +609,6 @@ def select_velocities(
         names_l = [_solver_name(backend, bool(a)) for a in chain.answered_by]
     else:
         names_l = [_solver_name(backend, False)] * n
-    limited = np.flatnonzero((turn > 0) | (stall > 0) | (climb > 0))
     for i in limited.tolist():
         lim = limits_from(turn[i], stall[i], climb[i])
         if lim is None:
@@ -659,7 +675,7 @@ def swarm_batch(
         priority=bodies[5],
         cooperative=bodies[6],
         nbr_index=bodies[7],
-        obs_pos=np.broadcast_to(OP, (n, O, d)),
-        obs_radius=np.broadcast_to(OR, (n, O)),
+        obs_pos=np.broadcast_to(OP, (n, O, d)) if O else np.empty((n, 0, d)),
+        obs_radius=np.broadcast_to(OR, (n, O)) if O else np.empty((n, 0)),
         obs_valid=obs_valid,
     )
