@@ -1,7 +1,11 @@
 """Compiled kernels: the exact tiny-QP solver, the least-violation relaxation and the grid search.
 
 Everything here is written for numba's nopython mode (scalars and tuples, arrays passed
-in, no Python objects) and works unchanged as plain Python when numba is missing.
+in, no Python objects) and works unchanged as plain Python when numba is missing. The
+helpers of the per-agent hot path that take array views (the 2D solve, its line step,
+the horizon check) are inlined by numba (``inline="always"``): a call with views costs
+reference counting per call, and the whole-swarm solve was a third slower without it.
+The 3D solver is not: inlining it buys 10 % of the 3D solve for 25 s more compiling.
 
 Problem solved for one agent (dimension d = 2 or 3)::
 
@@ -138,7 +142,7 @@ def _circle_points(c0x, c0y, r0, c1x, c1y, r1):
     return 2, mx - h * dy / d, my + h * dx / d, mx + h * dy / d, my - h * dx / d
 
 
-@njit
+@njit(inline="always")
 def _region2(C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
     """Optimum over the disc(s) alone: closest point (mode 0) or furthest along d (mode 1)."""
     c0x = C[0, 0]
@@ -186,7 +190,7 @@ def _region2(C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
     return True, bx, by
 
 
-@njit
+@njit(inline="always")
 def _lp1(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy, px, py, ux, uy):
     """Optimum on the line p + s u (u unit) under rows j < k and the disc(s)."""
     s_lo = -np.inf
@@ -232,7 +236,7 @@ def _lp1(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy, px, py, ux, uy):
     return True, px + s * ux, py + s * uy
 
 
-@njit
+@njit(inline="always")
 def _solve2(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
     """2D incremental solve. Returns (fail, x, y): fail == k when all k rows hold,
     the first row that cannot be met otherwise (x, y then optimal for rows < fail),
@@ -469,7 +473,7 @@ def _solve3(N, b, k, C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz, Nt, bt, 
     return k, x, y, z
 
 
-@njit
+@njit(inline="always")
 def _solve(dim, N, b, k, C, R, m, W, T, mode, D, Nt, bt, Ct, Rt):
     """Dimension dispatch; returns (fail, x, y, z) with z = 0 in 2D."""
     if dim == 2:
@@ -701,7 +705,7 @@ def _agent(i, qp, balls, goal, vo):
     )
 
 
-@njit
+@njit(inline="always")
 def _rows_at(dim, method, qp, goal, vo, scale, dt, N2, b2):
     """The agent's rows with every VO horizon scaled by ``scale`` (limit rows unchanged),
     rebuilt from the VO slots by the same pair rule, into N2/b2."""
@@ -727,7 +731,7 @@ def _rows_at(dim, method, qp, goal, vo, scale, dt, N2, b2):
             N2[r, a] = nrm[a]
 
 
-@njit
+@njit(inline="always")
 def _horizon(dim, v, goal, vo, tau):
     return safe_horizon(dim, v, goal.V0, vo.P, vo.V, vo.RR, vo.ALPHA, vo.TAU, vo.count,
                         vo.margin, tau)  # fmt: skip
