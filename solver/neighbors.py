@@ -45,7 +45,7 @@ _H1 = 19349663
 _H2 = 83492791
 
 
-@njit
+@njit(inline="always")
 def _bucket(cx, cy, cz, mask):
     return ((cx * _H0) ^ (cy * _H1) ^ (cz * _H2)) & mask
 
@@ -87,7 +87,7 @@ def build_grid(pos, inv_cell, mask, coords, order, start, spos, scell):
     return occupied
 
 
-@njit
+@njit(inline="always")
 def cell_box(pos, i, reach, inv_cell):
     """The box of cells that can hold a point within ``reach`` [m] of agent i: its lowest
     cell and its width per axis (widened by a hair: rounding never drops a cell)."""
@@ -105,7 +105,7 @@ def cell_box(pos, i, reach, inv_cell):
     return lx, ly, lz, wx, wy, wz
 
 
-@njit
+@njit(inline="always")
 def _cell_gap2(px, py, pz, cx, cy, cz, cell, d):
     """Squared distance from a point to cell (cx, cy, cz) of size ``cell`` [m] (a hair
     short: rounding never skips a cell that holds a nearer point)."""
@@ -119,14 +119,14 @@ def _cell_gap2(px, py, pz, cx, cy, cz, cell, d):
     return g2 * (1.0 - 1e-9)
 
 
-@njit
+@njit(inline="always")
 def in_cell(scell, q, cx, cy, cz):
     """Whether grid slot q holds an agent of cell (cx, cy, cz): a bucket may hold several
     cells, and a cell's agents are visited once, through its own cell only."""
     return scell[q, 0] == cx and scell[q, 1] == cy and scell[q, 2] == cz
 
 
-@njit
+@njit(inline="always")
 def _knn_cell(i, cx, cy, cz, px, py, pz, order, start, spos, scell, mask, r2, row, rd, c, worst):
     """Agent i's candidates in cell (cx, cy, cz) into its sorted row; (count, worst)."""
     J = row.shape[0]

@@ -86,7 +86,7 @@ def _grid_contacts(pos, vel, radii, dt, tol, coords, order, start, spos, scell, 
         counts[i, 1] = ends
 
 
-@njit
+@njit(inline="always")
 def _contact_cell(pos, vel, radii, dt, tol, reach2, order, start, spos, scell, mask, i, cx, cy,
                   cz, best, hits, ends, keys, end_keys, n):  # fmt: skip
     """Agent i's pairs (i < m) in cell (cx, cy, cz): the running smallest ratio and counts
@@ -115,7 +115,7 @@ grid_contacts = njit(_grid_contacts)
 grid_contacts_parallel = njit(parallel=True)(_grid_contacts)
 
 
-@njit
+@njit(inline="always")
 def _far(spos, q, pos, i, d, reach2):
     """Whether the agent at grid slot q is further than sqrt(reach2) from agent i."""
     dx = spos[q, 0] - pos[i, 0]
@@ -124,7 +124,7 @@ def _far(spos, q, pos, i, d, reach2):
     return dx * dx + dy * dy + dz * dz > reach2
 
 
-@njit
+@njit(inline="always")
 def _pair(pos, vel, radii, dt, d, i, m, reach2, tol):
     """(smallest gap over the step / sum of radii, in contact at its end) of agents i, m."""
     px = pos[m, 0] - pos[i, 0]
@@ -166,6 +166,35 @@ def advance(pos, vel, dt, path, out):
             out[i, a] = pos[i, a] + step
             s2 += step * step
         path[i] += math.sqrt(s2)
+
+
+@njit
+def max_norm(vel):
+    """The largest row norm of (n, d) velocities [m/s] (0 for none)."""
+    n, d = vel.shape
+    best = 0.0
+    for i in range(n):
+        s2 = 0.0
+        for a in range(d):
+            s2 += vel[i, a] * vel[i, a]
+        best = max(best, s2)
+    return math.sqrt(best)
+
+
+@njit
+def at_goals(goals, pos, tol, has_goal, cur, last, out):
+    """out[i]: agent i has a goal, is within ``tol[i]`` [m] of it and (``last`` not empty)
+    at its last waypoint."""
+    n, d = pos.shape
+    for i in range(n):
+        ok = has_goal[i] and not (last.shape[0] and cur[i] < last[i])
+        if ok:
+            dist2 = 0.0
+            for a in range(d):
+                g = goals[i, a] - pos[i, a]
+                dist2 += g * g
+            ok = math.sqrt(dist2) <= tol[i]
+        out[i] = ok
 
 
 @njit

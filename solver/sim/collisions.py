@@ -31,6 +31,7 @@ from ._kernels import (
     grid_contact_keys,
     grid_contacts,
     grid_contacts_parallel,
+    max_norm,
     segment_gaps,
 )
 
@@ -138,7 +139,7 @@ class ContactTracker:
         if not np.any(running >= n * n):
             best = self._best_other
         if n >= 2:
-            vmax = float(np.sqrt(np.einsum("ij,ij->i", vel, vel).max()))
+            vmax = max_norm(vel)
             reach = 2.0 * self._rmax + 2.0 * vmax * dt + 1e-9
             tree = cKDTree(pos)
             near = tree.query_pairs(reach, output_type="ndarray").astype(np.int64)
@@ -203,7 +204,7 @@ class ContactTracker:
         if n == 0:
             self._sampled = _join([])
             return _join([]), best
-        vmax = float(np.sqrt(np.einsum("ij,ij->i", vel, vel).max()))
+        vmax = max_norm(vel)
         rmax = self._rmax
         if n >= 2:
             # Any pair that can touch during the step starts within this distance.

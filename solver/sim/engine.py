@@ -35,7 +35,7 @@ from ..reachable import TurnLimits, contains, limits_from, project
 from ..select import select_velocities
 from ..steering import smoothing, toward, turn_angle, turn_right, update_blocked
 from ..types import STATUS_BY_CODE, Options
-from ._kernels import advance, all_arrived, nearest_ratio
+from ._kernels import advance, all_arrived, at_goals, nearest_ratio
 from .collisions import ContactTracker
 from .sensing import Sensing, SensingConfig
 
@@ -228,14 +228,17 @@ def simulate(
     def target() -> Array:
         return spec.goals if wp is None else wp[rows, cur]
 
+    no_goal = ~has_goal
+    at = np.empty(n, dtype=bool)
+    tolerance = np.ascontiguousarray(spec.goal_tolerance, dtype=float)
+
     def arrived(p: Array) -> NDArray[np.bool_]:
-        at = np.linalg.norm(spec.goals - p, axis=1) <= spec.goal_tolerance
-        if last is not None:
-            at &= cur >= last
+        # At the goal (and the last waypoint); agents without a goal count as arrived.
+        at_goals(spec.goals, p, tolerance, has_goal, cur, last_or_none, at)
         if turn_model:
-            latched[:] |= at & has_goal
-            at = latched
-        return np.where(has_goal, at, True)
+            latched[:] |= at
+            return latched | no_goal
+        return at | no_goal
 
     any_goal = bool(has_goal.any())
     last_or_none = last if last is not None else np.zeros(0, dtype=np.int64)
