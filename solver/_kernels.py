@@ -42,26 +42,62 @@ STATUS_STOP = 3
 FAIL_REGION = -1  # the speed/acceleration balls do not intersect
 
 
+# --------------------------------------------------------------------------- arguments
+
+# Grouped arguments. A ball set is ``BallArrays(C, R, m)``: centres (2, d), radii (2,) and
+# how many are in use (the speed ball, then the acceleration ball). An objective is
+# ``Objective2(Q, t, mode, d)`` in 2D -- Q = (q00, q01, q11) the symmetric weights, as the
+# 3D solve's plane problems need -- or ``Objective3(w, t, mode, d)`` in 3D with diagonal
+# weights w: mode 0 minimises the weighted distance to the target t, mode 1 goes as far
+# as possible along d (RVO2's ``directionOpt``). Small vectors are tuples, passed by value.
+BallArrays = namedtuple("BallArrays", ["C", "R", "m"])
+Objective2 = namedtuple("Objective2", ["Q", "t", "mode", "d"])
+Objective3 = namedtuple("Objective3", ["w", "t", "mode", "d"])
+#: Scratch buffers of one agent's solve: the 3D solve's plane problem (rows Nt, bt and
+#: discs Ct, Rt), and the relaxation's rows (PN, Pb), unit weights, a direction.
+Scratch = namedtuple("Scratch", ["Nt", "bt", "Ct", "Rt"])
+RelaxScratch = namedtuple("RelaxScratch", ["PN", "Pb", "ones", "dvec"])
+
+
+@njit
+def scratch(K, dim):
+    """Scratch buffers for problems of up to K rows: (Scratch, RelaxScratch)."""
+    return (Scratch(np.empty((K, 2)), np.empty(K), np.empty((2, 2)), np.empty(2)),
+            RelaxScratch(np.empty((K, dim)), np.empty(K), np.ones(dim), np.empty(dim)))  # fmt: skip
+
+
+@njit
+def _objective2(W, T, mode, D):
+    """The 2D objective of weights W, target T and direction D (arrays)."""
+    return Objective2((W[0], 0.0, W[1]), (T[0], T[1]), mode, (D[0], D[1]))
+
+
+@njit
+def _objective3(W, T, mode, D):
+    """The 3D objective of weights W, target T and direction D (arrays)."""
+    return Objective3((W[0], W[1], W[2]), (T[0], T[1], T[2]), mode, (D[0], D[1], D[2]))
+
+
 # --------------------------------------------------------------------------- helpers
 
 
 @njit
-def _secular(l0, l1, l2, g0, g1, g2, r):
-    """lambda >= 0 with sum_i (l_i g_i / (l_i + lambda))^2 = r^2, given |g| > r.
+def _secular(l, g, r):
+    """lambda >= 0 with sum_i (l_i g_i / (l_i + lambda))^2 = r^2, given |g| > r (3-tuples).
 
     Newton on 1/|x(lambda)| - 1/r, which is concave and increasing, so the iterates
     climb monotonically to the root (More and Sorensen's trust-region step).
     """
     lam = 0.0
     for _ in range(100):
-        a0 = l0 * g0 / (l0 + lam)
-        a1 = l1 * g1 / (l1 + lam)
-        a2 = l2 * g2 / (l2 + lam)
+        a0 = l[0] * g[0] / (l[0] + lam)
+        a1 = l[1] * g[1] / (l[1] + lam)
+        a2 = l[2] * g[2] / (l[2] + lam)
         s2 = a0 * a0 + a1 * a1 + a2 * a2
         s = math.sqrt(s2)
         if abs(s - r) <= 1e-14 * r:
             break
-        dphi = (a0 * a0 / (l0 + lam) + a1 * a1 / (l1 + lam) + a2 * a2 / (l2 + lam)) / (s2 * s)
+        dphi = (a0 * a0 / (l[0] + lam) + a1 * a1 / (l[1] + lam) + a2 * a2 / (l[2] + lam)) / (s2 * s)
         step = (1.0 / r - 1.0 / s) / dphi
         if not step > 0.0:
             break
@@ -88,118 +124,120 @@ def _eig2(a, b, d):
 
 
 @njit
-def _is_iso2(q00, q01, q11):
-    s = q00 + q11
-    return abs(q01) <= 1e-12 * s and abs(q00 - q11) <= 1e-12 * s
+def _is_iso2(Q):
+    s = Q[0] + Q[2]
+    return abs(Q[1]) <= 1e-12 * s and abs(Q[0] - Q[2]) <= 1e-12 * s
 
 
 @njit
-def _proj_disc(q00, q01, q11, tx, ty, cx, cy, r):
+def _proj_disc(Q, t, c, r):
     """argmin (x - t)^T Q (x - t) over the disc |x - c| <= r (2D, Q SPD)."""
-    gx = tx - cx
-    gy = ty - cy
+    gx = t[0] - c[0]
+    gy = t[1] - c[1]
     g2 = gx * gx + gy * gy
     if g2 <= r * r:
-        return tx, ty
-    if _is_iso2(q00, q01, q11):
+        return t[0], t[1]
+    if _is_iso2(Q):
         s = r / math.sqrt(g2)
-        return cx + s * gx, cy + s * gy
-    l1, l2, ex, ey = _eig2(q00, q01, q11)
+        return c[0] + s * gx, c[1] + s * gy
+    l1, l2, ex, ey = _eig2(Q[0], Q[1], Q[2])
     h1 = ex * gx + ey * gy
     h2 = -ey * gx + ex * gy
-    lam = _secular(l1, l2, 1.0, h1, h2, 0.0, r)
+    lam = _secular((l1, l2, 1.0), (h1, h2, 0.0), r)
     a1 = l1 * h1 / (l1 + lam)
     a2 = l2 * h2 / (l2 + lam)
-    return cx + a1 * ex - a2 * ey, cy + a1 * ey + a2 * ex
+    return c[0] + a1 * ex - a2 * ey, c[1] + a1 * ey + a2 * ex
 
 
 @njit
-def _f2(q00, q01, q11, tx, ty, x, y):
-    dx = x - tx
-    dy = y - ty
-    return q00 * dx * dx + 2.0 * q01 * dx * dy + q11 * dy * dy
+def _f2(Q, t, x, y):
+    dx = x - t[0]
+    dy = y - t[1]
+    return Q[0] * dx * dx + 2.0 * Q[1] * dx * dy + Q[2] * dy * dy
 
 
 @njit
-def _in_disc(x, y, cx, cy, r):
-    dx = x - cx
-    dy = y - cy
+def _in_disc(x, y, c, r):
+    dx = x - c[0]
+    dy = y - c[1]
     return dx * dx + dy * dy <= r * r * (1.0 + 1e-12) + 1e-18
 
 
 @njit
-def _circle_points(c0x, c0y, r0, c1x, c1y, r1):
+def _circle_points(c0, r0, c1, r1):
     """Intersection points of two circles; n = 0 when they do not cross."""
-    dx = c1x - c0x
-    dy = c1y - c0y
+    dx = c1[0] - c0[0]
+    dy = c1[1] - c0[1]
     d = math.hypot(dx, dy)
     if d <= 0.0 or d > r0 + r1 or d < abs(r0 - r1):
         return 0, 0.0, 0.0, 0.0, 0.0
     a = (r0 * r0 - r1 * r1 + d * d) / (2.0 * d)
     h = math.sqrt(max(r0 * r0 - a * a, 0.0))
-    mx = c0x + a * dx / d
-    my = c0y + a * dy / d
+    mx = c0[0] + a * dx / d
+    my = c0[1] + a * dy / d
     return 2, mx - h * dy / d, my + h * dx / d, mx + h * dy / d, my - h * dx / d
 
 
 @njit(inline="always")
-def _region2(C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
-    """Optimum over the disc(s) alone: closest point (mode 0) or furthest along d (mode 1)."""
-    c0x = C[0, 0]
-    c0y = C[0, 1]
+def _region2(balls, obj):
+    """Optimum over the disc(s) alone (2D): (ok, x, y); not ok when they do not meet."""
+    C = balls.C
+    R = balls.R
+    c0 = (C[0, 0], C[0, 1])
     r0 = R[0]
-    if mode == 0:
-        px, py = _proj_disc(q00, q01, q11, tx, ty, c0x, c0y, r0)
-        if m == 1:
+    if obj.mode == 0:
+        px, py = _proj_disc(obj.Q, obj.t, c0, r0)
+        if balls.m == 1:
             return True, px, py
-        c1x = C[1, 0]
-        c1y = C[1, 1]
+        c1 = (C[1, 0], C[1, 1])
         r1 = R[1]
-        if _in_disc(px, py, c1x, c1y, r1):
+        if _in_disc(px, py, c1, r1):
             return True, px, py
-        px, py = _proj_disc(q00, q01, q11, tx, ty, c1x, c1y, r1)
-        if _in_disc(px, py, c0x, c0y, r0):
+        px, py = _proj_disc(obj.Q, obj.t, c1, r1)
+        if _in_disc(px, py, c0, r0):
             return True, px, py
-        n, ax, ay, bx, by = _circle_points(c0x, c0y, r0, c1x, c1y, r1)
+        n, ax, ay, bx, by = _circle_points(c0, r0, c1, r1)
         if n == 0:
-            return False, c0x, c0y
-        if _f2(q00, q01, q11, tx, ty, ax, ay) <= _f2(q00, q01, q11, tx, ty, bx, by):
+            return False, c0[0], c0[1]
+        if _f2(obj.Q, obj.t, ax, ay) <= _f2(obj.Q, obj.t, bx, by):
             return True, ax, ay
         return True, bx, by
-    nd = math.hypot(dx, dy)
-    ux = dx / nd if nd > 0.0 else 0.0
-    uy = dy / nd if nd > 0.0 else 0.0
-    px = c0x + r0 * ux
-    py = c0y + r0 * uy
-    if m == 1:
+    nd = math.hypot(obj.d[0], obj.d[1])
+    ux = obj.d[0] / nd if nd > 0.0 else 0.0
+    uy = obj.d[1] / nd if nd > 0.0 else 0.0
+    px = c0[0] + r0 * ux
+    py = c0[1] + r0 * uy
+    if balls.m == 1:
         return True, px, py
-    c1x = C[1, 0]
-    c1y = C[1, 1]
+    c1 = (C[1, 0], C[1, 1])
     r1 = R[1]
-    if _in_disc(px, py, c1x, c1y, r1):
+    if _in_disc(px, py, c1, r1):
         return True, px, py
-    px = c1x + r1 * ux
-    py = c1y + r1 * uy
-    if _in_disc(px, py, c0x, c0y, r0):
+    px = c1[0] + r1 * ux
+    py = c1[1] + r1 * uy
+    if _in_disc(px, py, c0, r0):
         return True, px, py
-    n, ax, ay, bx, by = _circle_points(c0x, c0y, r0, c1x, c1y, r1)
+    n, ax, ay, bx, by = _circle_points(c0, r0, c1, r1)
     if n == 0:
-        return False, c0x, c0y
+        return False, c0[0], c0[1]
     if ax * ux + ay * uy >= bx * ux + by * uy:
         return True, ax, ay
     return True, bx, by
 
 
 @njit(inline="always")
-def _lp1(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy, px, py, ux, uy):
-    """Optimum on the line p + s u (u unit) under rows j < k and the disc(s)."""
+def _lp1(N, b, k, balls, obj, p, u):
+    """Optimum on the line p + s u (u unit) under rows j < k and the disc(s): RVO2's
+    ``linearProgram1``, with the weighted objective and two discs."""
+    px, py = p
+    ux, uy = u
     s_lo = -np.inf
     s_hi = np.inf
-    for j in range(m):
-        ox = px - C[j, 0]
-        oy = py - C[j, 1]
+    for j in range(balls.m):
+        ox = px - balls.C[j, 0]
+        oy = py - balls.C[j, 1]
         dot = ux * ox + uy * oy
-        disc = dot * dot + R[j] * R[j] - (ox * ox + oy * oy)
+        disc = dot * dot + balls.R[j] * balls.R[j] - (ox * ox + oy * oy)
         if disc < 0.0:
             # The disc misses the line entirely.
             return False, px, py
@@ -225,23 +263,24 @@ def _lp1(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy, px, py, ux, uy):
             return False, px, py
     if s_lo > s_hi:
         s_lo = s_hi = 0.5 * (s_lo + s_hi)
-    if mode == 1:
-        s = s_hi if dx * ux + dy * uy > 0.0 else s_lo
+    if obj.mode == 1:
+        s = s_hi if obj.d[0] * ux + obj.d[1] * uy > 0.0 else s_lo
     else:
         # Minimum of the quadratic along the line, clipped to the interval.
-        qux = q00 * ux + q01 * uy
-        quy = q01 * ux + q11 * uy
-        s = (qux * (tx - px) + quy * (ty - py)) / (qux * ux + quy * uy)
+        Q = obj.Q
+        qux = Q[0] * ux + Q[1] * uy
+        quy = Q[1] * ux + Q[2] * uy
+        s = (qux * (obj.t[0] - px) + quy * (obj.t[1] - py)) / (qux * ux + quy * uy)
         s = min(max(s, s_lo), s_hi)
     return True, px + s * ux, py + s * uy
 
 
 @njit(inline="always")
-def _solve2(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
-    """2D incremental solve. Returns (fail, x, y): fail == k when all k rows hold,
-    the first row that cannot be met otherwise (x, y then optimal for rows < fail),
-    FAIL_REGION when the discs do not intersect."""
-    ok, x, y = _region2(C, R, m, q00, q01, q11, tx, ty, mode, dx, dy)
+def _solve2(N, b, k, balls, obj):
+    """2D incremental solve (RVO2's ``linearProgram2``). Returns (fail, x, y): fail == k
+    when all k rows hold, the first row that cannot be met otherwise (x, y then optimal
+    for rows < fail), FAIL_REGION when the discs do not intersect."""
+    ok, x, y = _region2(balls, obj)
     if not ok:
         return FAIL_REGION, x, y
     for i in range(k):
@@ -249,8 +288,7 @@ def _solve2(N, b, k, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy):
         ny = N[i, 1]
         if nx * x + ny * y < b[i] - EPS:
             # Optimum violates row i: the new optimum lies on its boundary line.
-            ok, x2, y2 = _lp1(N, b, i, C, R, m, q00, q01, q11, tx, ty, mode, dx, dy,
-                              b[i] * nx, b[i] * ny, -ny, nx)  # fmt: skip
+            ok, x2, y2 = _lp1(N, b, i, balls, obj, (b[i] * nx, b[i] * ny), (-ny, nx))
             if not ok:
                 return i, x, y
             x = x2
@@ -275,43 +313,50 @@ def _perp_basis(nx, ny, nz):
 
 
 @njit
-def _proj_ball(w0, w1, w2, tx, ty, tz, cx, cy, cz, r):
+def _proj_ball(w, t, c, r):
     """argmin sum w_i (x_i - t_i)^2 over the ball |x - c| <= r (3D, diagonal weights)."""
-    g0 = tx - cx
-    g1 = ty - cy
-    g2 = tz - cz
+    g0 = t[0] - c[0]
+    g1 = t[1] - c[1]
+    g2 = t[2] - c[2]
     gg = g0 * g0 + g1 * g1 + g2 * g2
     if gg <= r * r:
-        return tx, ty, tz
-    if w0 == w1 and w1 == w2:
+        return t[0], t[1], t[2]
+    if w[0] == w[1] and w[1] == w[2]:
         s = r / math.sqrt(gg)
-        return cx + s * g0, cy + s * g1, cz + s * g2
-    lam = _secular(w0, w1, w2, g0, g1, g2, r)
-    return (cx + w0 * g0 / (w0 + lam), cy + w1 * g1 / (w1 + lam), cz + w2 * g2 / (w2 + lam))
+        return c[0] + s * g0, c[1] + s * g1, c[2] + s * g2
+    lam = _secular(w, (g0, g1, g2), r)
+    return (c[0] + w[0] * g0 / (w[0] + lam), c[1] + w[1] * g1 / (w[1] + lam),
+            c[2] + w[2] * g2 / (w[2] + lam))  # fmt: skip
 
 
 @njit
-def _in_ball(x, y, z, C, R, s):
-    dx = x - C[s, 0]
-    dy = y - C[s, 1]
-    dz = z - C[s, 2]
-    return dx * dx + dy * dy + dz * dz <= R[s] * R[s] * (1.0 + 1e-12) + 1e-18
+def _in_ball(x, y, z, c, r):
+    dx = x - c[0]
+    dy = y - c[1]
+    dz = z - c[2]
+    return dx * dx + dy * dy + dz * dz <= r * r * (1.0 + 1e-12) + 1e-18
 
 
 @njit
-def _f3(w0, w1, w2, tx, ty, tz, x, y, z):
-    return w0 * (x - tx) ** 2 + w1 * (y - ty) ** 2 + w2 * (z - tz) ** 2
+def _f3(w, t, x, y, z):
+    return w[0] * (x - t[0]) ** 2 + w[1] * (y - t[1]) ** 2 + w[2] * (z - t[2]) ** 2
 
 
 @njit
-def _region3(C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz):
-    """Optimum over the ball(s) alone, in 3D."""
-    if mode == 0:
-        x, y, z = _proj_ball(w0, w1, w2, tx, ty, tz, C[0, 0], C[0, 1], C[0, 2], R[0])
-        if m == 1 or _in_ball(x, y, z, C, R, 1):
+def _region3(balls, obj):
+    """Optimum over the ball(s) alone, in 3D: (ok, x, y, z)."""
+    C = balls.C
+    R = balls.R
+    w = obj.w
+    t = obj.t
+    c0 = (C[0, 0], C[0, 1], C[0, 2])
+    dx, dy, dz = obj.d
+    if obj.mode == 0:
+        x, y, z = _proj_ball(w, t, c0, R[0])
+        if balls.m == 1 or _in_ball(x, y, z, (C[1, 0], C[1, 1], C[1, 2]), R[1]):
             return True, x, y, z
-        x, y, z = _proj_ball(w0, w1, w2, tx, ty, tz, C[1, 0], C[1, 1], C[1, 2], R[1])
-        if _in_ball(x, y, z, C, R, 0):
+        x, y, z = _proj_ball(w, t, (C[1, 0], C[1, 1], C[1, 2]), R[1])
+        if _in_ball(x, y, z, c0, R[0]):
             return True, x, y, z
     else:
         nd = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -322,12 +367,12 @@ def _region3(C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz):
         x = C[0, 0] + R[0] * dx
         y = C[0, 1] + R[0] * dy
         z = C[0, 2] + R[0] * dz
-        if m == 1 or _in_ball(x, y, z, C, R, 1):
+        if balls.m == 1 or _in_ball(x, y, z, (C[1, 0], C[1, 1], C[1, 2]), R[1]):
             return True, x, y, z
         x = C[1, 0] + R[1] * dx
         y = C[1, 1] + R[1] * dy
         z = C[1, 2] + R[1] * dz
-        if _in_ball(x, y, z, C, R, 0):
+        if _in_ball(x, y, z, c0, R[0]):
             return True, x, y, z
     # Both spheres are active: the optimum lies on their circle of intersection.
     ax = C[1, 0] - C[0, 0]
@@ -347,44 +392,44 @@ def _region3(C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz):
     ccy = C[0, 1] + a * ay
     ccz = C[0, 2] + a * az
     e1x, e1y, e1z, e2x, e2y, e2z = _perp_basis(ax, ay, az)
-    if mode == 1:
+    if obj.mode == 1:
         qx, qy, qz = dx, dy, dz
-    elif w0 == w1 and w1 == w2:
-        qx, qy, qz = tx - ccx, ty - ccy, tz - ccz
+    elif w[0] == w[1] and w[1] == w[2]:
+        qx, qy, qz = t[0] - ccx, t[1] - ccy, t[2] - ccz
     else:
         # Weighted distance on a circle: sample, then golden-section refine.
         best_t = 0.0
         best_f = np.inf
         n_samp = 64
         for i in range(n_samp):
-            t = 2.0 * math.pi * i / n_samp
-            ct = math.cos(t)
-            st = math.sin(t)
-            f = _f3(w0, w1, w2, tx, ty, tz, ccx + rho * (ct * e1x + st * e2x),
-                    ccy + rho * (ct * e1y + st * e2y), ccz + rho * (ct * e1z + st * e2z))  # fmt: skip
+            th = 2.0 * math.pi * i / n_samp
+            ct = math.cos(th)
+            st = math.sin(th)
+            f = _f3(w, t, ccx + rho * (ct * e1x + st * e2x), ccy + rho * (ct * e1y + st * e2y),
+                    ccz + rho * (ct * e1z + st * e2z))  # fmt: skip
             if f < best_f:
                 best_f = f
-                best_t = t
+                best_t = th
         lo = best_t - 2.0 * math.pi / n_samp
         hi = best_t + 2.0 * math.pi / n_samp
         gr = 0.5 * (math.sqrt(5.0) - 1.0)
         for _ in range(60):
             t1 = hi - gr * (hi - lo)
             t2 = lo + gr * (hi - lo)
-            f1 = _f3(w0, w1, w2, tx, ty, tz, ccx + rho * (math.cos(t1) * e1x + math.sin(t1) * e2x),
+            f1 = _f3(w, t, ccx + rho * (math.cos(t1) * e1x + math.sin(t1) * e2x),
                      ccy + rho * (math.cos(t1) * e1y + math.sin(t1) * e2y),
                      ccz + rho * (math.cos(t1) * e1z + math.sin(t1) * e2z))  # fmt: skip
-            f2 = _f3(w0, w1, w2, tx, ty, tz, ccx + rho * (math.cos(t2) * e1x + math.sin(t2) * e2x),
+            f2 = _f3(w, t, ccx + rho * (math.cos(t2) * e1x + math.sin(t2) * e2x),
                      ccy + rho * (math.cos(t2) * e1y + math.sin(t2) * e2y),
                      ccz + rho * (math.cos(t2) * e1z + math.sin(t2) * e2z))  # fmt: skip
             if f1 < f2:
                 hi = t2
             else:
                 lo = t1
-        t = 0.5 * (lo + hi)
-        qx = math.cos(t) * e1x + math.sin(t) * e2x
-        qy = math.cos(t) * e1y + math.sin(t) * e2y
-        qz = math.cos(t) * e1z + math.sin(t) * e2z
+        th = 0.5 * (lo + hi)
+        qx = math.cos(th) * e1x + math.sin(th) * e2x
+        qy = math.cos(th) * e1y + math.sin(th) * e2y
+        qz = math.cos(th) * e1z + math.sin(th) * e2z
     # Closest (or furthest-along) point of the circle: project q onto its plane.
     dq = qx * ax + qy * ay + qz * az
     qx -= dq * ax
@@ -397,12 +442,22 @@ def _region3(C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz):
 
 
 @njit
-def _solve3(N, b, k, C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz, Nt, bt, Ct, Rt):
-    """3D incremental solve; same return convention as :func:`_solve2`."""
-    ok, x, y, z = _region3(C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz)
+def _solve3(N, b, k, balls, obj, ws):
+    """3D incremental solve (RVO2-3D's ``linearProgram3``, each plane problem a 2D solve
+    in the plane's basis); same return convention as :func:`_solve2`."""
+    ok, x, y, z = _region3(balls, obj)
     if not ok:
         return FAIL_REGION, x, y, z
+    C = balls.C
+    R = balls.R
+    m = balls.m
+    Nt = ws.Nt
+    bt = ws.bt
+    w0, w1, w2 = obj.w
+    tx, ty, tz = obj.t
+    dx, dy, dz = obj.d
     iso = w0 == w1 and w1 == w2
+    plane = BallArrays(ws.Ct, ws.Rt, m)
     for i in range(k):
         nx = N[i, 0]
         ny = N[i, 1]
@@ -440,9 +495,9 @@ def _solve3(N, b, k, C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz, Nt, bt, 
             ox = C[s, 0] - p0x
             oy = C[s, 1] - p0y
             oz = C[s, 2] - p0z
-            Ct[s, 0] = ox * e1x + oy * e1y + oz * e1z
-            Ct[s, 1] = ox * e2x + oy * e2y + oz * e2z
-            Rt[s] = math.sqrt(rho2)
+            plane.C[s, 0] = ox * e1x + oy * e1y + oz * e1z
+            plane.C[s, 1] = ox * e2x + oy * e2y + oz * e2z
+            plane.R[s] = math.sqrt(rho2)
         ox = tx - p0x
         oy = ty - p0y
         oz = tz - p0z
@@ -464,7 +519,8 @@ def _solve3(N, b, k, C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz, Nt, bt, 
             tty = (q00 * g2 - q01 * g1) / det
         ddx = dx * e1x + dy * e1y + dz * e1z
         ddy = dx * e2x + dy * e2y + dz * e2z
-        f2, sx, sy = _solve2(Nt, bt, i, Ct, Rt, m, q00, q01, q11, ttx, tty, mode, ddx, ddy)
+        f2, sx, sy = _solve2(Nt, bt, i, plane,
+                             Objective2((q00, q01, q11), (ttx, tty), obj.mode, (ddx, ddy)))  # fmt: skip
         if f2 != i:
             return i, x, y, z
         x = p0x + sx * e1x + sy * e2x
@@ -474,13 +530,13 @@ def _solve3(N, b, k, C, R, m, w0, w1, w2, tx, ty, tz, mode, dx, dy, dz, Nt, bt, 
 
 
 @njit(inline="always")
-def _solve(dim, N, b, k, C, R, m, W, T, mode, D, Nt, bt, Ct, Rt):
-    """Dimension dispatch; returns (fail, x, y, z) with z = 0 in 2D."""
+def _solve(dim, N, b, k, balls, W, T, mode, D, ws):
+    """Rows j < k and the balls, objective from the arrays W, T, D (length dim): the
+    dimension dispatch; returns (fail, x, y, z) with z = 0 in 2D."""
     if dim == 2:
-        f, x, y = _solve2(N, b, k, C, R, m, W[0], 0.0, W[1], T[0], T[1], mode, D[0], D[1])
+        f, x, y = _solve2(N, b, k, balls, _objective2(W, T, mode, D))
         return f, x, y, 0.0
-    return _solve3(N, b, k, C, R, m, W[0], W[1], W[2], T[0], T[1], T[2], mode,
-                   D[0], D[1], D[2], Nt, bt, Ct, Rt)  # fmt: skip
+    return _solve3(N, b, k, balls, _objective3(W, T, mode, D), ws)
 
 
 @njit
@@ -492,12 +548,14 @@ def _is_null(N, j, dim):
 
 
 @njit
-def _relax(dim, N, b, k, nhard, begin, C, R, m, v, PN, Pb, Nt, bt, Ct, Rt, ones, dvec):
+def _relax(dim, N, b, k, nhard, begin, balls, v, ws, rs):
     """Least-violation answer (RVO2's linearProgram3 / RVO2-3D's linearProgram4).
 
     Minimises the largest violation of the soft rows while keeping rows < nhard; v holds
     the partial optimum on entry and the answer on exit.
     """
+    PN = rs.PN
+    Pb = rs.Pb
     dist = 0.0
     for i in range(begin, k):
         viol = b[i]
@@ -527,8 +585,8 @@ def _relax(dim, N, b, k, nhard, begin, C, R, m, v, PN, Pb, Nt, bt, Ct, Rt, ones,
             Pb[cnt] = (b[j] - b[i]) / nn
             cnt += 1
         for a in range(dim):
-            dvec[a] = N[i, a]
-        f, x, y, z = _solve(dim, PN, Pb, cnt, C, R, m, ones, ones, 1, dvec, Nt, bt, Ct, Rt)
+            rs.dvec[a] = N[i, a]
+        f, x, y, z = _solve(dim, PN, Pb, cnt, balls, rs.ones, rs.ones, 1, rs.dvec, ws)
         if f == cnt:
             v[0] = x
             v[1] = y
@@ -614,7 +672,7 @@ def _grid(dim, qp, balls, goal, vo, G, v, cand, scale):
                 for a in range(dim):
                     cand[a] = balls.C[s, a] + balls.R[s] * G[g, a]
             else:
-                ok, x, y, z = _region_point(dim, balls.C, balls.R, balls.m, W, T)
+                ok, x, y, z = _region_point(dim, balls, W, T)
                 if not ok:
                     continue
                 cand[0] = x
@@ -640,11 +698,12 @@ def _grid(dim, qp, balls, goal, vo, G, v, cand, scale):
 
 
 @njit
-def _region_point(dim, C, R, m, W, T):
+def _region_point(dim, balls, W, T):
+    """The point of the balls nearest to T under weights W (arrays of length dim)."""
     if dim == 2:
-        ok, x, y = _region2(C, R, m, W[0], 0.0, W[1], T[0], T[1], 0, 0.0, 0.0)
+        ok, x, y = _region2(balls, _objective2(W, T, 0, T))
         return ok, x, y, 0.0
-    return _region3(C, R, m, W[0], W[1], W[2], T[0], T[1], T[2], 0, 0.0, 0.0, 0.0)
+    return _region3(balls, _objective3(W, T, 0, T))
 
 
 @njit
@@ -653,10 +712,10 @@ def brake(dim, C, R, m, out):
     rule, for the ``stop`` answer and for numerically degenerate input."""
     ones = np.ones(dim)
     zeros = np.zeros(dim)
-    ok, x, y, z = _region_point(dim, C, R, m, ones, zeros)
+    ok, x, y, z = _region_point(dim, BallArrays(C, R, m), ones, zeros)
     if not ok:
         # The balls do not meet: brake within the acceleration ball alone.
-        ok, x, y, z = _region_point(dim, C[1:], R[1:], 1, ones, zeros)
+        ok, x, y, z = _region_point(dim, BallArrays(C[1:], R[1:], 1), ones, zeros)
     out[0] = x
     out[1] = y
     if dim == 3:
@@ -666,15 +725,13 @@ def brake(dim, C, R, m, out):
 @njit
 def solve_one(dim, N, b, k, C, R, m, W, T):
     """One QP solve without fallbacks: (first failing row, or k when feasible; x, y, z)."""
-    K = N.shape[0]
-    return _solve(dim, N, b, k, C, R, m, W, T, 0, W, np.empty((K, 2)), np.empty(K),
-                  np.empty((2, 2)), np.empty(2))  # fmt: skip
+    ws, _ = scratch(N.shape[0], dim)
+    return _solve(dim, N, b, k, BallArrays(C, R, m), W, T, 0, W, ws)
 
 
 # Grouped arguments of the batch chain (struct of arrays over n agents; numba compiles
 # namedtuples of arrays like tuples). Agent i's slice is taken with :func:`_agent`.
 QPArrays = namedtuple("QPArrays", ["N", "b", "count", "nlim", "nhard"])
-BallArrays = namedtuple("BallArrays", ["C", "R", "m"])
 GoalArrays = namedtuple("GoalArrays", ["W", "T", "V0"])
 VOArrays = namedtuple("VOArrays", ["P", "V", "RR", "TAU", "ALPHA", "count", "margin"])
 ChainOptions = namedtuple(
@@ -754,14 +811,7 @@ def solve_batch(dim, qp_all, balls_all, goal_all, vo_all, opt, out):
     """
     n = qp_all.N.shape[0]
     K = qp_all.N.shape[1]
-    PN = np.empty((K, dim))
-    Pb = np.empty(K)
-    Nt = np.empty((K, 2))
-    bt = np.empty(K)
-    Ct = np.empty((2, 2))
-    Rt = np.empty(2)
-    ones = np.ones(dim)
-    dvec = np.empty(dim)
+    ws, rs = scratch(K, dim)
     cand = np.empty(dim)
     v = np.empty(dim)
     vb = np.empty(dim)
@@ -775,8 +825,7 @@ def solve_batch(dim, qp_all, balls_all, goal_all, vo_all, opt, out):
         if opt.force_grid and _grid(dim, qp, balls, goal, vo, opt.G, v, cand, 1.0):
             status = STATUS_GRID
         else:
-            f, x, y, z = _solve(dim, qp.N, qp.b, k, balls.C, balls.R, balls.m, goal.W, goal.T,
-                                0, dvec, Nt, bt, Ct, Rt)  # fmt: skip
+            f, x, y, z = _solve(dim, qp.N, qp.b, k, balls, goal.W, goal.T, 0, goal.T, ws)
             v[0] = x
             v[1] = y
             if dim == 3:
@@ -797,8 +846,7 @@ def solve_batch(dim, qp_all, balls_all, goal_all, vo_all, opt, out):
                         _rows_at(dim, opt.method, qp, goal, vo, scale, opt.min_tau, N2, b2)
                         rows_N = N2
                         rows_b = b2
-                        f, x, y, z = _solve(dim, N2, b2, k, balls.C, balls.R, balls.m, goal.W,
-                                            goal.T, 0, dvec, Nt, bt, Ct, Rt)  # fmt: skip
+                        f, x, y, z = _solve(dim, N2, b2, k, balls, goal.W, goal.T, 0, goal.T, ws)
                         v[0] = x
                         v[1] = y
                         if dim == 3:
@@ -813,8 +861,7 @@ def solve_batch(dim, qp_all, balls_all, goal_all, vo_all, opt, out):
                                                      opt.min_tau) > 0.0:  # fmt: skip
                     status = STATUS_GRID
                 elif opt.use_relax and f >= qp.nhard:
-                    _relax(dim, rows_N, rows_b, k, qp.nhard, f, balls.C, balls.R, balls.m, v, PN,
-                           Pb, Nt, bt, Ct, Rt, ones, dvec)  # fmt: skip
+                    _relax(dim, rows_N, rows_b, k, qp.nhard, f, balls, v, ws, rs)
                     status = STATUS_RELAXED
         if status == STATUS_STOP:
             brake(dim, balls.C, balls.R, balls.m, v)
