@@ -4,7 +4,7 @@ Outputs in the run directory:
 
 * ``runs.jsonl``: one line per run, appended (and flushed to disk) as each finishes, so
   an interrupt loses no finished run; ``--resume`` skips the runs already there.
-* ``summary.json``: the aggregate (keys in DESIGN.md, plus timing percentiles, and per
+* ``summary.json``: the aggregate (keys: :func:`summarise`, with timing percentiles, and per
   sweep point when the file sweeps).
 * ``run.json``: what was run (source file and its hash, run count, settings).
 * plots: ``trajectories.png`` and ``separation.png`` of the first run, and for sweeps

@@ -30,7 +30,8 @@ def run(out: Path, doc: Path, pairs: int = 10000, workers: int | None = None) ->
     circ = evaluate(EXAMPLES / "report-circle.json", out / "circle", workers=workers, force=True)
     steps = evaluate(EXAMPLES / "step-time.json", out / "step-time", workers=1, force=True)
 
-    # The report counted a pair that spawned overlapping as a collision; DESIGN.md does not.
+    # The report counted a pair that spawned overlapping as a collision; swarmvo counts it
+    # as an initial overlap (solver/sim/collisions.py), not a collision.
     from app.scenarios.evaluate import read_records
 
     records = read_records(out / "random-pairs" / "runs.jsonl")

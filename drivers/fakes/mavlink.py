@@ -1,8 +1,8 @@
 """A fake MAVLink vehicle on loopback that speaks the real protocol (pymavlink) and behaves
 like the firmware it imitates, for tests and demos.
 
-Two profiles (``profile="arducopter"`` or ``"px4"``), the rules of PROTOCOLS.md section 2
-and of the firmware behaviours the gateway must cope with:
+Two profiles (``profile="arducopter"`` or ``"px4"``), the wire rules of
+:mod:`drivers.vehicles.mavlink` and the firmware behaviours the gateway must cope with:
 
 * **Readiness.** For ``ready_after_s`` after start the vehicle has no position estimate:
   SYS_STATUS lacks ``MAV_SYS_STATUS_PREARM_CHECK`` in its health bits, EKF_STATUS_REPORT

@@ -1,4 +1,4 @@
-"""Slamtec RPLIDAR A1/A2 over pyserial: the protocol rules of PROTOCOLS.md section 3.
+"""Slamtec RPLIDAR A1/A2 over pyserial; the protocol rules it follows:
 
 * Requests ``A5 cmd [size payload checksum]`` (checksum: XOR of every byte before it).
 * Every request with an answer gets a 7-byte descriptor ``A5 5A`` + u32 (length in bits

@@ -1,4 +1,4 @@
-"""Parrot AR.Drone 2.0: AT commands, navdata, and a velocity controller (PROTOCOLS.md §1).
+"""Parrot AR.Drone 2.0: AT commands, navdata, and a velocity controller.
 
 Wire rules kept next to the code:
 

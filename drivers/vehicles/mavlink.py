@@ -1,6 +1,6 @@
 """A MAVLink vehicle (PX4 OFFBOARD or ArduCopter GUIDED) through pymavlink.
 
-Protocol rules kept here, next to the code they govern (PROTOCOLS.md section 2):
+Protocol rules kept here, next to the code they govern:
 
 * Heartbeats both ways at 1 Hz; the link counts as lost after ``link_timeout_s`` without
   a vehicle heartbeat (4-5 missed beats).
