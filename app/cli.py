@@ -78,6 +78,14 @@ def _read_text(file: Path | None) -> str:
 def serve(
     host: Annotated[str | None, typer.Option(help="bind address (default 127.0.0.1)")] = None,
     port: Annotated[int | None, typer.Option(help="port (default 8000)")] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            "--workers",
+            help="uvicorn worker processes (default 1, SWARMVO_HTTP_WORKERS); several "
+            "share the port, the metrics and the job store",
+        ),
+    ] = None,
     access_log: Annotated[
         bool, typer.Option(help="log every request (GET /metrics counts them either way)")
     ] = False,
@@ -87,7 +95,6 @@ def serve(
     from pydantic import ValidationError
 
     from app.schemas import format_validation_error
-    from app.service.main import create_app
     from app.service.settings import Settings
     from solver.select import warmup
 
@@ -96,11 +103,18 @@ def serve(
         overrides["host"] = host
     if port is not None:
         overrides["port"] = port
+    if workers is not None:
+        overrides["http_workers"] = workers
     try:
         settings = Settings(**overrides)
     except ValidationError as exc:
         _fail(f"bad settings (SWARMVO_*): {format_validation_error(exc)}")
         return
+    if settings.http_workers > 1:
+        _serve_workers(settings, access_log)
+        return
+    from app.service.main import create_app
+
     # The first start compiles the kernels (about 30 s); later ones load them from cache.
     typer.echo("swarmvo: loading the compiled kernels (compiling on a first start)...", err=True)
     import time
@@ -112,6 +126,37 @@ def serve(
 
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info",
                 access_log=access_log, http=protocol(settings.header_timeout_s))  # fmt: skip
+
+
+def _serve_workers(settings: Any, access_log: bool) -> None:
+    """``settings.http_workers`` uvicorn workers (spawned processes, each building the
+    app from the same ``SWARMVO_*`` environment) on one socket; their metrics go to a
+    fresh prometheus multiprocess directory, removed when the service stops."""
+    import os
+    import shutil
+    import tempfile
+
+    import uvicorn
+
+    from app.service.metrics import MULTIPROC_ENV
+    from app.service.protocol import WORKERS_PROTOCOL
+    from solver.select import warmup
+
+    typer.echo("swarmvo: loading the compiled kernels (compiling on a first start)...", err=True)
+    warmup()  # compiled once here; the workers load them from the cache
+    shared = tempfile.mkdtemp(prefix="swarmvo-metrics-")
+    os.environ[MULTIPROC_ENV] = shared
+    # The workers read their settings from the environment, as this process did.
+    os.environ["SWARMVO_HOST"] = settings.host
+    os.environ["SWARMVO_PORT"] = str(settings.port)
+    os.environ["SWARMVO_HTTP_WORKERS"] = str(settings.http_workers)
+    typer.echo(f"swarmvo: {settings.http_workers} workers, metrics in {shared}", err=True)
+    try:
+        uvicorn.run("app.service.main:create_app", factory=True, host=settings.host,
+                    port=settings.port, workers=settings.http_workers, log_level="info",
+                    access_log=access_log, http=WORKERS_PROTOCOL)  # fmt: skip
+    finally:
+        shutil.rmtree(shared, ignore_errors=True)
 
 
 def _documents(text: str) -> list[tuple[int, str]]:

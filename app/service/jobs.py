@@ -17,6 +17,7 @@ are still alive.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import logging
 import multiprocessing
@@ -363,7 +364,16 @@ def job_main(
 
 
 class JobRunner:
-    """Starts queued jobs as processes, at most ``max_running`` at once, and watches them."""
+    """Starts queued jobs as processes, at most ``max_running`` at once, and watches them.
+
+    With several service workers on one data directory (``swarmvo serve --workers N``),
+    one runner leads: the one holding the lock ``<data_dir>/runner.lock`` (``flock``,
+    released when its process ends) starts and supervises every job, so the limit holds
+    across workers; the others take the lead when it is free (their loop tries each
+    period). Any runner submits (a queued row), cancels (a queued row is marked, a
+    running job's process group is killed by its recorded pid and the row finished) or
+    resumes; the leader also kills a job process whose row another worker finished.
+    """
 
     def __init__(
         self,
@@ -384,9 +394,37 @@ class JobRunner:
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._ctx = multiprocessing.get_context("spawn")
+        self._lock_fd: int | None = None
+
+    @property
+    def leader(self) -> bool:
+        """Whether this runner starts the jobs (holds the data directory's runner lock)."""
+        return self._lock_fd is not None
+
+    def _try_lead(self) -> bool:
+        """Take the runner lock if it is free; on taking it, recover what a previous
+        leader left running. True if this runner leads."""
+        if self._lock_fd is not None:
+            return True
+        self.store.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.store.root / "runner.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        self._lock_fd = fd
+        self.store.recover()
+        return True
+
+    def _release(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = None
 
     def start(self) -> None:
-        self.store.recover()
+        self._stop.clear()
+        self._try_lead()
         self._thread = threading.Thread(target=self._loop, name="swarmvo-jobs", daemon=True)
         self._thread.start()
 
@@ -402,6 +440,7 @@ class JobRunner:
         for job_id, proc in procs.items():
             self._kill(proc)
             self.store.finish(job_id, "interrupted", STOPPED)
+        self._release()
 
     def submit(self) -> None:
         self._wake.set()
@@ -416,6 +455,8 @@ class JobRunner:
                 proc = self._procs.pop(job_id, None)
             if proc is not None:
                 self._kill(proc)
+            elif job.pid is not None:
+                kill_group(job.pid, job.pid_start)  # started by another worker's runner
             self.store.finish(job_id, "cancelled")
         return self.store.get(job_id)
 
@@ -440,14 +481,23 @@ class JobRunner:
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
-                self._reap()
-                self._launch()
+                if self._try_lead():
+                    self._reap()
+                    self._launch()
             except Exception:  # the runner must outlive a bad job or a busy database
                 log.exception("job runner")
             self._wake.wait(SUPERVISE_PERIOD_S)
             self._wake.clear()
 
     def _reap(self) -> None:
+        with self._lock:
+            live = [(i, p) for i, p in self._procs.items() if p.exitcode is None]
+        for job_id, proc in live:
+            # Finished elsewhere (cancelled through another worker before its pid was
+            # recorded): the row is final, the process must go.
+            job = self.store.get(job_id)
+            if job is not None and job.state in FINAL:
+                self._kill(proc)
         with self._lock:
             ended = [(i, p) for i, p in self._procs.items() if p.exitcode is not None]
             for job_id, _ in ended:

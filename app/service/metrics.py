@@ -1,13 +1,20 @@
-"""Prometheus metrics of the service (its own registry: one per app)."""
+"""Prometheus metrics of the service (its own registry: one per app).
+
+With several workers (``swarmvo serve --workers N``) each worker counts into the files of
+prometheus_client's multiprocess mode (``PROMETHEUS_MULTIPROC_DIR``, a fresh directory
+per run that ``serve`` creates and removes), and ``/metrics`` from any worker sums them.
+"""
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import GaugeMetricFamily
+from prometheus_client.multiprocess import MultiProcessCollector
 
 LATENCY_BUCKETS = (
     0.0001,
@@ -27,9 +34,14 @@ LATENCY_BUCKETS = (
 SOLVE_BUCKETS = (5e-6, 1e-5, 2.5e-5, 5e-5, 1e-4, 2.5e-4, 5e-4, 1e-3, 5e-3, 1e-2, 0.1, 1.0)
 
 
+#: Set (by ``swarmvo serve --workers N``) before the workers import prometheus_client.
+MULTIPROC_ENV = "PROMETHEUS_MULTIPROC_DIR"
+
+
 class Metrics:
     def __init__(self, job_counts: Callable[[], dict[str, int]] | None = None) -> None:
         self.registry = CollectorRegistry()
+        self.shared = os.environ.get(MULTIPROC_ENV)
         self.requests = Counter("swarmvo_requests_total", "HTTP requests", ["route", "method", "code"],
                                 registry=self.registry)  # fmt: skip
         self.latency = Histogram("swarmvo_request_seconds", "HTTP request latency", ["route"],
@@ -41,8 +53,17 @@ class Metrics:
         if job_counts is not None:
             self.registry.register(_JobCollector(job_counts))
 
+        self._job_counts = job_counts
+
     def render(self) -> bytes:
-        return generate_latest(self.registry)
+        if not self.shared:
+            return generate_latest(self.registry)
+        # Every worker's values (this worker's are in the same files).
+        merged = CollectorRegistry()
+        MultiProcessCollector(merged, self.shared)
+        if self._job_counts is not None:
+            merged.register(_JobCollector(self._job_counts))
+        return generate_latest(merged)
 
 
 class _JobCollector:

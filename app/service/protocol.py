@@ -52,6 +52,24 @@ class HeaderDeadlineProtocol(HttpToolsProtocol):
         super().connection_lost(exc)
 
 
+class SettingsHeaderDeadline(HeaderDeadlineProtocol):
+    """The protocol named by import string for ``serve --workers N`` (uvicorn imports it
+    in each worker): the deadline is ``Settings().header_timeout_s`` from the environment
+    the workers inherit, read once per worker."""
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        cls = type(self)
+        if "header_timeout_s" not in cls.__dict__:
+            from app.service.settings import Settings
+
+            cls.header_timeout_s = Settings().header_timeout_s
+        super().connection_made(transport)
+
+
+#: ``uvicorn.run(http=...)`` of several workers: an import string, not a class.
+WORKERS_PROTOCOL = "app.service.protocol:SettingsHeaderDeadline"
+
+
 def protocol(header_timeout_s: float) -> Any:
     """The protocol class for ``uvicorn.run(http=...)`` with this deadline [s]."""
     return type("HeaderDeadline", (HeaderDeadlineProtocol,), {"header_timeout_s": header_timeout_s})

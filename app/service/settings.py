@@ -22,6 +22,13 @@ class Settings(BaseSettings):
 
     host: str = Field("127.0.0.1", description="bind address; loopback unless exposed on purpose")
     port: int = Field(8000, ge=1, le=65535)
+    http_workers: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="uvicorn worker processes answering requests (serve --workers); "
+        "several share the port, the metrics and the job store",
+    )
     token: str | None = Field(None, description="bearer token required on all but /healthz")
     max_body_bytes: int = Field(1_000_000, ge=1024, description="larger bodies get 413")
     header_timeout_s: float = Field(
