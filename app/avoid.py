@@ -149,13 +149,12 @@ def prepare_json(
         req = AvoidRequest.model_validate_json(raw)
     except ValidationError as exc:
         return 422, {"detail": format_validation_error(exc)}, None, 0.0
-    update = {}
-    if "method" not in req.options.model_fields_set:
-        update["method"] = method
-    if "solver" not in req.options.model_fields_set:
-        update["solver"] = solver
-    if update:
-        req = req.model_copy(update={"options": req.options.model_copy(update=update)})
+    # The request is this call's own: the service defaults go in place (no copies).
+    given = req.options.model_fields_set
+    if "method" not in given:
+        req.options.method = method  # type: ignore[assignment]
+    if "solver" not in given:
+        req.options.solver = solver
     if req.options.solver not in BUILTIN_SOLVERS:
         return 0, None, None, 0.0
     try:

@@ -329,6 +329,21 @@ class AvoidRequest(_Model):
 
     @model_validator(mode="after")
     def _one_dimension(self) -> AvoidRequest:
+        d = len(self.agent.position)
+        a = self.agent
+        if (
+            not self.obstacles
+            and (a.velocity is None or len(a.velocity) == d)
+            and len(a.preferred_velocity) == d
+            and (self.options.weights is None or len(self.options.weights) == d)
+            and all(
+                len(nb.position) == d and (nb.velocity is None or len(nb.velocity) == d)
+                for nb in self.neighbors
+            )
+        ):
+            # The usual request, all of one dimension: no field names to build.
+            self.options.check_dimension(d, "agent.position")
+            return self
         vecs: list[tuple[str, Sequence[float] | None]] = [
             ("agent.velocity", self.agent.velocity),
             ("agent.preferred_velocity", self.agent.preferred_velocity),
@@ -422,9 +437,8 @@ def to_options(o: OptionsIn) -> Options:
     """Solver options from request options (swarm options carry the neighbour search).
 
     Most requests repeat the same options: the validated Options are cached by value."""
-    items = tuple(
-        sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in o.model_dump().items())
-    )
+    # The fields' values in their declared order (a model's __dict__), without a dump.
+    items = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in o.__dict__.items())
     return _options(items, isinstance(o, SwarmOptionsIn))
 
 

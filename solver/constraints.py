@@ -336,28 +336,33 @@ def build_constraints(
     d = check_dimensions(agent, neighbors, obstacles)
     J = len(neighbors)
     O = len(obstacles)
-    bodies = [agent.position] + [nb.position for nb in neighbors]
+    # One table of the bodies (the agent first), converted in one call: a request's cost
+    # is mostly per-call overhead, not arithmetic. Columns: position, velocity,
+    # preferred, radius, max_speed, priority, cooperative, responsibility (NaN: none).
+    nan = math.nan
+    top = agent.max_speed
     zero = (0.0,) * d
+    table = np.array(
+        [(*agent.position, *agent.velocity, *agent.preferred_velocity, agent.radius, top,
+          agent.priority, 1.0, nan)]
+        + [(*nb.position, *nb.velocity, *zero, nb.radius,
+            top if nb.max_speed is None else nb.max_speed, nb.priority,
+            1.0 if nb.cooperative else 0.0,
+            nan if nb.responsibility is None else nb.responsibility) for nb in neighbors],
+        dtype=float,
+    ).reshape(J + 1, 3 * d + 5)  # fmt: skip
+    c = 3 * d
     batch = build_batch(
         opts,
-        position=np.asarray(bodies, dtype=float).reshape(J + 1, d),
-        velocity=np.asarray(
-            [agent.velocity] + [nb.velocity for nb in neighbors], dtype=float
-        ).reshape(J + 1, d),  # fmt: skip
-        preferred=np.asarray([agent.preferred_velocity] + [zero] * J, dtype=float),
-        radius=np.array([agent.radius] + [nb.radius for nb in neighbors], dtype=float),
-        max_speed=np.array(
-            [agent.max_speed]
-            + [agent.max_speed if nb.max_speed is None else nb.max_speed for nb in neighbors],
-            dtype=float,
-        ),
-        priority=np.array([agent.priority] + [nb.priority for nb in neighbors], dtype=float),
-        cooperative=np.array([True] + [nb.cooperative for nb in neighbors], dtype=bool),
+        position=table[:, 0:d],
+        velocity=table[:, d : 2 * d],
+        preferred=table[:, 2 * d : c],
+        radius=table[:, c],
+        max_speed=table[:, c + 1],
+        priority=table[:, c + 2],
+        cooperative=table[:, c + 3] != 0.0,
         nbr_index=np.arange(1, J + 1, dtype=np.int64).reshape(1, J),
-        nbr_resp=np.array(
-            [[math.nan if nb.responsibility is None else nb.responsibility for nb in neighbors]],
-            dtype=float,
-        ).reshape(1, J),
+        nbr_resp=table[1:, c + 4].reshape(1, J),
         obs_pos=np.asarray([ob.position for ob in obstacles], dtype=float).reshape(1, O, d),
         obs_radius=np.array([[ob.radius for ob in obstacles]], dtype=float).reshape(1, O),
         obs_valid=np.ones((1, O), dtype=bool),

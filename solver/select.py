@@ -255,9 +255,14 @@ def verify(cs: ConstraintSet, v: Array | None, tol: float) -> str | None:
     return None
 
 
-def _active(cs: ConstraintSet, v: Array) -> tuple[str, ...]:
-    act = cs.active_rows & (np.abs(cs.violations(v)) <= ACTIVE_TOL)
-    labels = [cs.labels[i] for i in np.flatnonzero(act)]
+def _active(
+    cs: ConstraintSet, v: Array, in_use: NDArray[np.bool_] | None = None
+) -> tuple[str, ...]:
+    """Labels of the rows (and balls) tight at ``v``; ``in_use``: ``cs.active_rows`` if
+    the caller has it already."""
+    rows = cs.active_rows if in_use is None else in_use
+    act = rows & (np.abs(cs.violations(v)) <= ACTIVE_TOL)
+    labels = [cs.labels[i] for i in np.flatnonzero(act).tolist()]
     if abs(np.linalg.norm(v) - cs.speed_radius) <= ACTIVE_TOL:
         labels.append("speed")
     if (
@@ -389,16 +394,18 @@ def select_velocity(
         diag["speed_limit_unreachable"] = (
             "current speed exceeds max_speed + max_acceleration * time_step; braking at the limit"
         )
+    in_use = cs.active_rows
+    active = _active(cs, v, in_use)
     elapsed_us = (time.perf_counter() - t0) * 1e6
     return Selection(
-        velocity=tuple(float(x) + 0.0 for x in v),  # + 0.0 turns -0.0 into 0.0
+        velocity=tuple(x + 0.0 for x in v.tolist()),  # + 0.0 turns -0.0 into 0.0
         status=status,
         solver=_solver_name(backend, bool(chain.answered_by[0])),
         method=opts.method,
         solve_time_us=elapsed_us,
-        n_constraints=cs.n_constraints,
+        n_constraints=int(np.count_nonzero(in_use)),
         safe_horizon_s=float(chain.safe_horizon[0]),
-        active=_active(cs, v),
+        active=active,
         min_time_to_collision=min_time_to_collision(cs.batch, 0, v),
         diagnostics=diag,
     )

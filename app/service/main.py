@@ -5,7 +5,8 @@ Routes live in :mod:`app.service.routes` (one router per resource), validation i
 :mod:`app.service.pool`, jobs in :mod:`app.service.jobs`; errors map to HTTP in one place
 (:func:`_install_error_handlers`). The ASGI middlewares, outermost first: request
 metrics, the bearer token (every path but /healthz), the body limit (413/408, body
-buffered), the gate for large selection requests.
+buffered), the gate for selection requests (small /avoid answered there), the shortcut
+of /healthz.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
+import orjson
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -30,7 +32,7 @@ from app.service.columnar import columns_router
 from app.service.jobs import JobRunner, JobStore
 from app.service.metrics import Metrics, RequestMetrics
 from app.service.pool import SelectionPool
-from app.service.routes import avoid_router, jobs_router, system_router
+from app.service.routes import avoid_router, health_body, jobs_router, system_router
 from app.service.settings import Settings
 from app.service.ui import install_console
 from solver.select import warmup
@@ -61,6 +63,7 @@ class BodyLimit:
             await self.app(scope, receive, send)
             return
         too_large = {"detail": f"body: larger than {self.limit} bytes"}
+        has_body = False
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
                 try:
@@ -70,6 +73,14 @@ class BodyLimit:
                 if declared > self.limit or declared < 0:
                     await _send_json(send, 413, too_large)
                     return
+                has_body = has_body or declared > 0
+            elif name == b"transfer-encoding":
+                has_body = True
+        if not has_body:
+            # Neither a length nor chunks (GET /healthz, /metrics...): HTTP/1.1 says no
+            # body follows, so there is nothing to bound or to wait for.
+            await self.app(scope, receive, send)
+            return
 
         async def read() -> bytes | None:
             """The whole body; None once a 413 is sent or the client went away."""
@@ -89,13 +100,23 @@ class BodyLimit:
                     return b"".join(chunks)
 
         try:
-            whole = await asyncio.wait_for(read(), self.timeout_s)
+            whole = await _within(read(), self.timeout_s)
         except asyncio.TimeoutError:
             await _send_json(send, 408, {"detail": f"body: not received within {self.timeout_s} s"})
             return
         if whole is None:
             return
         await self.app(scope, _replay(whole, receive), send)
+
+
+async def _within(aw: Any, seconds: float) -> Any:
+    """``await aw`` with a deadline: asyncio.timeout where there is one (Python 3.11+:
+    no extra task per request, as wait_for makes), else wait_for."""
+    timeout = getattr(asyncio, "timeout", None)
+    if timeout is None:  # pragma: no cover - Python 3.10
+        return await asyncio.wait_for(aw, seconds)
+    async with timeout(seconds):
+        return await aw
 
 
 def _replay(body: bytes, receive: Any) -> Any:
@@ -212,10 +233,33 @@ class HeavyGate:
 
 
 class _Route:
-    path = "/avoid"
+    """What the metrics read of a route (its template) for requests answered before the
+    router."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
 
 
-_AVOID_ROUTE = _Route()
+_AVOID_ROUTE = _Route("/avoid")
+_HEALTH_ROUTE = _Route("/healthz")
+
+
+class Shortcuts:
+    """ASGI middleware, innermost: ``GET /healthz`` answered without the router. Matching
+    the path against every route and solving the route's dependencies costs more than
+    the answer (liveness probes should cost what a bare route does). The metrics, the
+    Server-Timing header and the body limit (outside) still apply; the route itself stays
+    for the OpenAPI document and answers the same body (routes.health_body)."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http" and scope["path"] == "/healthz" and scope["method"] == "GET":
+            scope["route"] = _HEALTH_ROUTE
+            await _send_raw(send, 200, health_body(scope["app"].state.store))
+            return
+        await self.app(scope, receive, send)
 
 
 def _is_json(scope: Any) -> bool:
@@ -268,7 +312,12 @@ class TokenGate:
 async def _send_json(
     send: Any, status: int, body: dict[str, Any], extra: list[tuple[bytes, bytes]] | None = None
 ) -> None:
-    data = json.dumps(body).encode()
+    await _send_raw(send, status, orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY), extra)
+
+
+async def _send_raw(
+    send: Any, status: int, data: bytes, extra: list[tuple[bytes, bytes]] | None = None
+) -> None:
     headers = [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode())]
     await send(
         {"type": "http.response.start", "status": status, "headers": headers + (extra or [])}
@@ -345,6 +394,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.runner = runner
     app.state.pool = pool
     app.state.metrics = Metrics(store.counts)
+    app.add_middleware(Shortcuts)
     app.add_middleware(HeavyGate, slots=cfg.solver_processes, threshold=cfg.inline_bytes,
                        settings=cfg)  # fmt: skip
     app.add_middleware(BodyLimit, limit=cfg.max_body_bytes, timeout_s=cfg.body_timeout_s)

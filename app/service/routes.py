@@ -255,17 +255,21 @@ async def solvers() -> list[dict[str, Any]]:
 _HEALTH = orjson.dumps({"status": "ok", "version": __version__})
 
 
+def health_body(store: JobStore) -> bytes:
+    """GET /healthz's JSON (pre-serialised when all is well); answered by the route and,
+    without the router, by app/service/main.py's ``Shortcuts``."""
+    problem = store.problem
+    if not problem:
+        return _HEALTH
+    return orjson.dumps({"status": "ok", "version": __version__, "warnings": [problem]})
+
+
 @system_router.get("/healthz", summary="Liveness (and any problem found at start-up)",
                    response_class=Response,
                    responses={200: {"content": {"application/json": {"example": {
                        "status": "ok", "version": __version__}}}}})  # fmt: skip
 async def healthz(request: Request) -> Response:
-    # Pre-serialised when all is well: liveness probes cost what a bare route costs.
-    problem = request.app.state.store.problem
-    if not problem:
-        return Response(_HEALTH, media_type="application/json")
-    body = {"status": "ok", "version": __version__, "warnings": [problem]}
-    return Response(orjson.dumps(body), media_type="application/json")
+    return Response(health_body(request.app.state.store), media_type="application/json")
 
 
 @system_router.get("/metrics", summary="Prometheus metrics", response_class=Response,
