@@ -23,11 +23,13 @@ from app.schemas import (
     format_validation_error,
     obstacles_to_domain,
     to_domain,
+    to_options,
     turn_limit_arrays,
 )
+from solver.backends import registry
 from solver.reachable import search_size
 from solver.select import select_velocities, select_velocity
-from solver.types import Options, Status
+from solver.types import STATUS_BY_CODE, Options, Status
 
 log = logging.getLogger(__name__)
 
@@ -149,12 +151,7 @@ def prepare_json(
         req = AvoidRequest.model_validate_json(raw)
     except ValidationError as exc:
         return 422, {"detail": format_validation_error(exc)}, None, 0.0
-    # The request is this call's own: the service defaults go in place (no copies).
-    given = req.options.model_fields_set
-    if "method" not in given:
-        req.options.method = method  # type: ignore[assignment]
-    if "solver" not in given:
-        req.options.solver = solver
+    with_defaults(req.options, method, solver)  # the request is this call's own
     if req.options.solver not in BUILTIN_SOLVERS:
         return 0, None, None, 0.0
     try:
@@ -190,6 +187,66 @@ def decide_json(
     return answer_or_error(req)
 
 
+def with_defaults(options: OptionsIn, method: str, solver: str) -> OptionsIn:
+    """The service's default method and solver where a request names none, set in place
+    (the request is the caller's own)."""
+    given = options.model_fields_set
+    if "method" not in given:
+        options.method = method  # type: ignore[assignment]
+    if "solver" not in given:
+        options.solver = solver
+    return options
+
+
+def check_batch(
+    req: AvoidBatchRequest,
+    max_agents: int,
+    max_neighbors: int,
+    max_work: float,
+    method: str,
+    solver: str,
+) -> tuple[Options, float]:
+    """POST /avoid/batch's bounds and options for a validated request: (options, work),
+    or BadRequest (413/422) naming the field. ``method``/``solver``: the service defaults."""
+    if len(req.agents) > max_agents:
+        raise BadRequest(f"agents: {len(req.agents)} agents exceed the limit of {max_agents}", 413)
+    if len(req.obstacles) > max_neighbors:
+        raise BadRequest(
+            f"obstacles: {len(req.obstacles)} exceed the limit of {max_neighbors}", 413
+        )
+    try:
+        opts = to_options(with_defaults(req.options, method, solver))
+        registry.resolve(opts.solver)
+    except ValueError as exc:
+        raise BadRequest(str(exc)) from None
+    work = batch_work(req, opts)
+    if work > max_work:
+        raise BadRequest(
+            f"agents: {len(req.agents)} agents x options.max_neighbors x the fallback grid "
+            f"(options.grid_rings x options.grid_directions) is {work:.3g} candidate "
+            f"evaluations, over the limit of {max_work:.3g}",
+            413,
+        )
+    return opts, work
+
+
+def prepare_batch_json(
+    raw: bytes, max_agents: int, max_neighbors: int, max_work: float, method: str, solver: str
+) -> tuple[int, dict[str, Any] | None, AvoidBatchRequest | None, Options | None, float]:
+    """POST /avoid/batch's raw body, parsed by pydantic's own JSON parser (no Python
+    objects in between) and bounded as the route bounds it: ``(0, None, request, options,
+    work)`` to answer, or ``(code, {"detail": ...}, None, None, 0)`` for a 4xx."""
+    try:
+        req = AvoidBatchRequest.model_validate_json(raw)
+    except ValidationError as exc:
+        return 422, {"detail": format_validation_error(exc)}, None, None, 0.0
+    try:
+        opts, work = check_batch(req, max_agents, max_neighbors, max_work, method, solver)
+    except BadRequest as exc:
+        return exc.status_code, {"detail": str(exc)}, None, None, 0.0
+    return 0, None, req, opts, work
+
+
 def batch_work(req: AvoidBatchRequest, opts: Options) -> float:
     """Worst-case cost of a swarm request: every agent searching its fallback grid."""
     n = len(req.agents)
@@ -199,6 +256,10 @@ def batch_work(req: AvoidBatchRequest, opts: Options) -> float:
     top = max(a.max_speed for a in req.agents)
     limited = sum(1 for a in req.agents if a.turn_limited)
     return (n * candidates(d, req.options, top) + limited * search_size(d)) * rows
+
+
+#: Status names by code (solver.types.STATUS_BY_CODE), for answers by the thousand.
+_STATUS_NAMES = [s.value for s in STATUS_BY_CODE]
 
 
 def answer_swarm(req: AvoidBatchRequest, opts: Options) -> dict[str, Any]:
@@ -221,7 +282,7 @@ def answer_swarm(req: AvoidBatchRequest, opts: Options) -> dict[str, Any]:
             **turn_limit_arrays(req.agents),
         )  # fmt: skip
         velocities = res.velocities
-        names = res.status_names
+        names = [_STATUS_NAMES[c] for c in res.status.tolist()]
         horizons = res.safe_horizon.tolist()
         solver_name = res.solver
         counts = res.status_counts()

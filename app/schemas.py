@@ -95,6 +95,8 @@ class TurnLimitsIn(_Model):
 
     @model_validator(mode="after")
     def _turn_limits(self) -> TurnLimitsIn:
+        if not self.min_speed and self.max_climb_angle is None:
+            return self  # nothing to check (the usual agent)
         max_speed = getattr(self, "max_speed", math.inf)
         if self.min_speed > max_speed:
             raise ValueError(f"min_speed: {self.min_speed} exceeds max_speed {max_speed}")
@@ -111,7 +113,7 @@ class TurnLimitsIn(_Model):
 def turn_limit_arrays(agents: Sequence[TurnLimitsIn]) -> dict[str, Any]:
     """The swarm call's (select_velocities, SwarmSpec) turn/stall/climb arrays, NaN for
     none; empty when no agent has any, so that holonomic swarms take the unchanged path."""
-    if not any(a.turn_limited for a in agents):
+    if not any(a.max_turn_rate or a.min_speed or a.max_climb_angle for a in agents):
         return {}
     nan = math.nan
     return {
@@ -506,6 +508,22 @@ class AvoidBatchRequest(_Model):
 
     @model_validator(mode="after")
     def _one_dimension(self) -> AvoidBatchRequest:
+        d = len(self.agents[0].position)
+        ids = {str(a.id) for a in self.agents}
+        if (
+            len(ids) == len(self.agents)
+            and not self.obstacles
+            and (self.options.weights is None or len(self.options.weights) == d)
+            and all(
+                len(a.position) == d
+                and len(a.preferred_velocity) == d
+                and (a.velocity is None or len(a.velocity) == d)
+                for a in self.agents
+            )
+        ):
+            # The usual swarm, ids unique and all of one dimension: no field names to build.
+            self.options.check_dimension(d, "agents.0.position")
+            return self
         seen: set[str] = set()
         vecs: list[tuple[str, Sequence[float] | None]] = []
         for i, a in enumerate(self.agents):

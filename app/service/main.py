@@ -26,13 +26,26 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import __version__
-from app.avoid import BadRequest, answer_or_error, decide_json, prepare_json, stop_answer
+from app.avoid import (
+    BadRequest,
+    answer_or_error,
+    decide_json,
+    prepare_batch_json,
+    prepare_json,
+    stop_answer,
+)
 from app.schemas import format_errors
 from app.service.columnar import columns_router
 from app.service.jobs import JobRunner, JobStore
 from app.service.metrics import Metrics, RequestMetrics
 from app.service.pool import SelectionPool
-from app.service.routes import avoid_router, health_body, jobs_router, system_router
+from app.service.routes import (
+    avoid_router,
+    batch_answer,
+    health_body,
+    jobs_router,
+    system_router,
+)
 from app.service.settings import Settings
 from app.service.ui import install_console
 from solver.select import warmup
@@ -158,14 +171,17 @@ class HeavyGate:
         for name, value in scope.get("headers", ()):
             if name == b"content-length" and value.isdigit():
                 size = int(value)
+        path = scope["path"]
+        # The fast paths: pydantic parses the raw JSON itself and the answer is sent as
+        # it is, without the router's request and response models (the same validation,
+        # bounds and answer; about 0.25 ms less per /avoid, half of a 1000-agent batch).
+        batch = path == "/avoid/batch" and scope["method"] == "POST" and _is_json(scope)
         if 0 <= size <= self.threshold:
-            if scope["path"] == "/avoid" and scope["method"] == "POST" and _is_json(scope):
-                # The fast path: pydantic parses the raw JSON itself and the answer is
-                # sent as it is, without the router's request and response models (the
-                # same validation, bounds and answer; about 0.25 ms less per request).
+            if (path == "/avoid" and scope["method"] == "POST" and _is_json(scope)) or batch:
                 message = await receive()  # the whole body: BodyLimit (outside) buffered it
                 raw = message.get("body", b"")
-                if await self._answer_small(scope, raw, send):
+                answer = self._answer_batch if batch else self._answer_small
+                if await answer(scope, raw, send):
                     return
                 await self.app(scope, _replay(raw, receive), send)
                 return
@@ -174,14 +190,29 @@ class HeavyGate:
         if self._sem is None:  # created in the serving loop
             self._sem = asyncio.Semaphore(self._slots)
         async with self._sem:
-            if scope["path"] != "/avoid" or scope["method"] != "POST":
+            if not batch and (path != "/avoid" or scope["method"] != "POST"):
                 await self.app(scope, receive, send)
                 return
             message = await receive()  # the whole body: BodyLimit (outside) buffered it
             raw = message.get("body", b"")
-            if await self._answer(scope, raw, send):
+            if await (self._answer_batch if batch else self._answer)(scope, raw, send):
                 return
             await self.app(scope, _replay(raw, receive), send)
+
+    async def _answer_batch(self, scope: Any, raw: bytes, send: Any) -> bool:
+        """Answer a JSON /avoid/batch as the route does (routes.batch_answer)."""
+        cfg = self.cfg
+        code, body, req, opts, work = prepare_batch_json(
+            raw, cfg.max_agents, cfg.max_neighbors, cfg.max_batch_work, cfg.default_method,
+            cfg.default_solver)  # fmt: skip
+        headers = None
+        if req is not None:
+            code, body, headers = await batch_answer(scope["app"].state, req, opts, work)
+        assert body is not None
+        scope["route"] = _BATCH_ROUTE  # for the metrics' route label
+        extra = [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
+        await _send_raw(send, code, orjson.dumps(body), extra)
+        return True
 
     async def _answer_small(self, scope: Any, raw: bytes, send: Any) -> bool:
         """Answer a small /avoid: inline when its work is at most ``inline_work``, else in
@@ -241,6 +272,7 @@ class _Route:
 
 
 _AVOID_ROUTE = _Route("/avoid")
+_BATCH_ROUTE = _Route("/avoid/batch")
 _HEALTH_ROUTE = _Route("/healthz")
 
 

@@ -9,11 +9,11 @@ from pathlib import Path
 from typing import Any
 
 import orjson
-from fastapi import APIRouter, Body, HTTPException, Request, Response
+from fastapi import APIRouter, Body, Request, Response
 from fastapi.responses import FileResponse
 
 from app import __version__
-from app.avoid import BadRequest, answer, answer_swarm, batch_work, check_work, stop_answer
+from app.avoid import BadRequest, answer, answer_swarm, check_batch, check_work, stop_answer
 from app.scenarios.evaluate import utc_iso
 from app.scenarios.format import ScenarioError
 from app.schemas import (
@@ -23,7 +23,6 @@ from app.schemas import (
     AvoidResponse,
     JobAccepted,
     JobOut,
-    to_options,
 )
 from app.service.jobs import Job, JobStore, validate_submission
 from solver.backends import registry
@@ -108,44 +107,39 @@ async def avoid(req: AvoidRequest, request: Request) -> dict[str, Any]:
                    responses={**ERRORS, 503: {"description": "no answer within the time budget"}},
                    summary="Safe velocities for a whole swarm; neighbours found server-side")  # fmt: skip
 async def avoid_batch(req: AvoidBatchRequest, request: Request) -> Response:
+    # A JSON body is answered before the router (app/service/main.py HeavyGate, with the
+    # same checks and answer); this route takes the others and documents the API.
     cfg = request.app.state.settings
-    if len(req.agents) > cfg.max_agents:
-        raise BadRequest(
-            f"agents: {len(req.agents)} agents exceed the limit of {cfg.max_agents}", 413
-        )
-    if len(req.obstacles) > cfg.max_neighbors:
-        raise BadRequest(
-            f"obstacles: {len(req.obstacles)} exceed the limit of {cfg.max_neighbors}", 413
-        )
-    try:
-        opts = to_options(_defaults(req.options, cfg))
-        registry.resolve(opts.solver)
-    except ValueError as exc:
-        raise BadRequest(str(exc)) from None
-    work = batch_work(req, opts)
-    if work > cfg.max_batch_work:
-        raise BadRequest(
-            f"agents: {len(req.agents)} agents x options.max_neighbors x the fallback grid "
-            f"(options.grid_rings x options.grid_directions) is {work:.3g} candidate "
-            f"evaluations, over the limit of {cfg.max_batch_work:.3g}",
-            413,
-        )
+    opts, work = check_batch(req, cfg.max_agents, cfg.max_neighbors, cfg.max_batch_work,
+                             cfg.default_method, cfg.default_solver)  # fmt: skip
+    code, body, headers = await batch_answer(request.app.state, req, opts, work)
+    return Response(orjson.dumps(body), status_code=code, headers=headers,
+                    media_type="application/json")  # fmt: skip
+
+
+async def batch_answer(
+    state: Any, req: AvoidBatchRequest, opts: Any, work: float
+) -> tuple[int, dict[str, Any], dict[str, str] | None]:
+    """(status, body, headers) of a checked /avoid/batch: inline when small, else in a
+    worker process under the time budget (503 past it); the answers are counted."""
+    cfg = state.settings
     try:
         if len(req.agents) <= cfg.inline_agents and work <= cfg.max_batch_work / 20:
-            body = answer_swarm(req, opts)  # about 13 ms for 1000 agents: not worth a hop
+            body = answer_swarm(req, opts)  # about 5 ms for 1000 agents: not worth a hop
         else:
-            body = await request.app.state.pool.run("process", cfg.builtin_budget_ms,
-                                                    answer_swarm, req, opts)  # fmt: skip
+            body = await state.pool.run("process", cfg.builtin_budget_ms, answer_swarm, req, opts)
     except asyncio.TimeoutError:
-        raise HTTPException(503, f"busy: no answer within {cfg.builtin_budget_ms} ms",
-                            headers={"Retry-After": "1"}) from None  # fmt: skip
-    m = request.app.state.metrics
+        detail = f"busy: no answer within {cfg.builtin_budget_ms} ms"
+        return 503, {"detail": detail}, {"Retry-After": "1"}
+    except BadRequest as exc:
+        return exc.status_code, {"detail": str(exc)}, None
+    m = state.metrics
     for status, n in body["status_counts"].items():
         if n:
             m.answers.labels(status).inc(n)
-    # Built here to the documented AvoidBatchResponse; re-validating 1000 answers would
-    # cost more than the selection itself.
-    return Response(orjson.dumps(body), media_type="application/json")
+    # Built to the documented AvoidBatchResponse; re-validating 1000 answers would cost
+    # more than the selection itself.
+    return 200, body, None
 
 
 def _job_out(store: JobStore, job: Job) -> dict[str, Any]:
