@@ -554,11 +554,19 @@ def bench_http(
     requests: Annotated[
         int, typer.Option(min=10, max=1_000_000, help="sequential /avoid requests")
     ] = 3000,
+    workers: Annotated[
+        int, typer.Option(min=1, max=64, help="uvicorn workers of the multi-worker throughput run")
+    ] = 2,
+    client_processes: Annotated[
+        int, typer.Option(min=1, max=64, help="processes the client threads are spread over")
+    ] = 2,
 ) -> None:
-    """The service under load on loopback: /avoid latency and throughput, /avoid/batch."""
+    """The service under load on loopback: /avoid latency and throughput (one worker and
+    ``--workers``), /avoid/batch, /avoid/columns, /healthz against a bare route."""
     from app.tools.bench_http import run as bench
 
-    bench(out=out, seconds=seconds, threads=threads, requests=requests)
+    bench(out=out, seconds=seconds, threads=threads, requests=requests, workers=workers,
+          client_processes=client_processes)  # fmt: skip
 
 
 @app.command()

@@ -5,7 +5,10 @@ stdlib ``http.client`` keep-alive connections (a light client: its own cost stay
 the server-side figures, which come from the ``Server-Timing`` header):
 
 * ``/avoid`` with 10 neighbours, one connection, sequential: latency p50/p99;
-* ``/avoid`` with 10 neighbours, ``--threads`` connections for ``--seconds``: throughput;
+* ``/avoid`` with 10 neighbours, ``--threads`` connections for ``--seconds``: throughput,
+  against that service and against ``swarmvo serve --workers N`` (``--workers``, default
+  2); the client threads are spread over ``--client-processes`` processes so that the
+  client's own GIL does not cap the figure;
 * ``/avoid/batch`` with 1000 agents: latency;
 * ``/avoid/columns`` with 10,000 agents, JSON and msgpack (raw float64 columns): the
   server-side time beyond the selection itself, per agent;
@@ -24,7 +27,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -194,6 +196,50 @@ def _columns(port: int, rng: np.random.Generator, repeat: int = 15) -> dict[str,
     return out
 
 
+CLIENT = (
+    "import http.client, json, sys, threading, time\n"
+    "port, threads, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])\n"
+    "bodies = [b.encode() for b in json.loads(sys.stdin.read())]\n"
+    "counts = [0] * threads\n"
+    "start = time.perf_counter() + 0.5\n"
+    "stop = start + seconds\n"
+    "def work(k):\n"
+    "    c = http.client.HTTPConnection('127.0.0.1', port, timeout=10)\n"
+    "    i = k\n"
+    "    while time.perf_counter() < start:\n"
+    "        time.sleep(0.001)\n"
+    "    while time.perf_counter() < stop:\n"
+    "        c.request('POST', '/avoid', body=bodies[i % len(bodies)],\n"
+    "                  headers={'Content-Type': 'application/json'})\n"
+    "        r = c.getresponse(); r.read()\n"
+    "        if r.status != 200: raise SystemExit(f'HTTP {r.status}')\n"
+    "        counts[k] += 1; i += 1\n"
+    "ts = [threading.Thread(target=work, args=(k,)) for k in range(threads)]\n"
+    "[t.start() for t in ts]; [t.join() for t in ts]\n"
+    "print(json.dumps({'requests': sum(counts), 'seconds': seconds}))\n"
+)
+
+
+def _throughput(
+    port: int, bodies: list[bytes], seconds: float, threads: int, processes: int
+) -> dict[str, Any]:
+    """/avoid requests per second from ``threads`` keep-alive connections spread over
+    ``processes`` client processes, all started together for ``seconds``."""
+    per = [threads // processes + (1 if k < threads % processes else 0) for k in range(processes)]
+    payload = json.dumps([b.decode() for b in bodies])
+    procs = [subprocess.Popen([sys.executable, "-c", CLIENT, str(port), str(n), str(seconds)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+             for n in per if n > 0]  # fmt: skip
+    total = 0
+    for p in procs:
+        out, _ = p.communicate(payload, timeout=seconds + 60)
+        if p.returncode != 0:
+            raise RuntimeError(f"a client process failed (exit {p.returncode})")
+        total += json.loads(out)["requests"]
+    return {"threads": threads, "client_processes": len(procs), "seconds": seconds,
+            "requests": total, "requests_per_s": total / seconds}  # fmt: skip
+
+
 def _pct(a: list[float]) -> dict[str, float]:
     x = np.asarray(a)
     return {
@@ -203,7 +249,14 @@ def _pct(a: list[float]) -> dict[str, float]:
     }
 
 
-def run(out: Path, seconds: float = 5.0, threads: int = 8, requests: int = 3000) -> dict[str, Any]:
+def run(
+    out: Path,
+    seconds: float = 5.0,
+    threads: int = 8,
+    requests: int = 3000,
+    workers: int = 2,
+    client_processes: int = 2,
+) -> dict[str, Any]:
     from rich.console import Console
     from rich.table import Table
 
@@ -246,26 +299,8 @@ def run(out: Path, seconds: float = 5.0, threads: int = 8, requests: int = 3000)
             "server_ms": _pct(server),
         }
 
-        counts = [0] * threads
-        stop = time.perf_counter() + seconds
-
-        def worker(k: int) -> None:
-            c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
-            i = k
-            while time.perf_counter() < stop:
-                _request(c, "/avoid", bodies[i % len(bodies)])
-                counts[k] += 1
-                i += 1
-
-        t_start = time.perf_counter()
-        ts = [threading.Thread(target=worker, args=(k,)) for k in range(threads)]
-        for t in ts:
-            t.start()
-        for t in ts:
-            t.join()
-        elapsed = time.perf_counter() - t_start
-        throughput: dict[str, Any] = {"threads": threads, "seconds": elapsed, "requests": sum(counts),
-                      "requests_per_s": sum(counts) / elapsed}  # fmt: skip
+        throughput = _throughput(port, bodies, seconds, threads, client_processes)
+        elapsed = throughput["seconds"]
 
         big = batch_body(rng)
         # A fresh connection: the server closes idle keep-alive ones after 5 s.
@@ -285,25 +320,49 @@ def run(out: Path, seconds: float = 5.0, threads: int = 8, requests: int = 3000)
             "server_ms": _pct(bserver),
         }
         columns = _columns(port, rng)
-    finally:
         proc.terminate()
+        proc.wait(10)
+        # The same service with several workers: throughput, then one connection's latency.
+        multi = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--workers",
+             str(workers)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            _wait_up(port, "/healthz", multi)
+            time.sleep(2.0)  # every worker up (the first answers /healthz before the last)
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+            for b in bodies:
+                _request(conn, "/avoid", b)
+            workers_tp = _throughput(port, bodies, seconds, threads, client_processes)
+            mrtt = [_request(conn, "/avoid", bodies[i % len(bodies)])[0]
+                    for i in range(min(requests, 1000))]  # fmt: skip
+            workers_tp["workers"] = workers
+            workers_tp["sequential_client_ms"] = _pct(mrtt)
+        finally:
+            multi.terminate()
+            multi.wait(20)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
         proc.wait(10)
         if bare.poll() is None:
             bare.terminate()
         bare.wait(10)
     result: dict[str, Any] = {
-        "command": f"swarmvo bench http --seconds {seconds} --threads {threads} --requests {requests}",
+        "command": f"swarmvo bench http --seconds {seconds} --threads {threads} --requests "
+        f"{requests} --workers {workers} --client-processes {client_processes}",
         "machine": machine(),
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "avoid_sequential": sequential,
         "avoid_throughput": throughput,
+        "avoid_throughput_workers": workers_tp,
         "avoid_batch_1000": batch,
         "avoid_columns_10000": columns,
         "healthz_vs_bare": baseline,
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
     }
-    table = Table(title="swarmvo bench http (loopback, one uvicorn worker)")
+    table = Table(title=f"swarmvo bench http (loopback; one uvicorn worker, then {workers})")
     for col in ("measure", "p50 ms", "p99 ms", "other"):
         table.add_column(col)
     table.add_row(
@@ -323,6 +382,12 @@ def run(out: Path, seconds: float = 5.0, threads: int = 8, requests: int = 3000)
         "",
         "",
         f"{throughput['requests_per_s']:.0f} req/s with {threads} threads",
+    )
+    table.add_row(
+        f"/avoid throughput, --workers {workers}",
+        f"{workers_tp['sequential_client_ms']['p50']:.3f}",
+        f"{workers_tp['sequential_client_ms']['p99']:.3f}",
+        f"{workers_tp['requests_per_s']:.0f} req/s with {threads} threads",
     )
     table.add_row(
         "/avoid/batch, 1000 agents, server-side",
@@ -349,13 +414,17 @@ def run(out: Path, seconds: float = 5.0, threads: int = 8, requests: int = 3000)
     md = [
         "# HTTP benchmark", "",
         f"`{result['command']}` on {m['cpu']} ({m['cores']} cores), {result['date']}. One uvicorn worker "
-        "(uvloop, httptools) in its own process; clients are stdlib `http.client` keep-alive "
-        "connections in threads of another process. Server-side: the `Server-Timing` header "
-        "(request in to response start).", "",
+        "(uvloop, httptools) in its own process, then the same service with "
+        f"`swarmvo serve --workers {workers}` for the last throughput row; clients are stdlib "
+        "`http.client` keep-alive connections in threads, spread over "
+        f"{client_processes} client processes for throughput. Server-side: the `Server-Timing` "
+        "header (request in to response start).", "",
         "| measure | p50 ms | p99 ms | |", "|---|---:|---:|---|",
         f"| `/avoid`, 10 neighbours, server-side | {sequential['server_ms']['p50']:.3f} | {sequential['server_ms']['p99']:.3f} | {requests} sequential requests |",
         f"| `/avoid`, 10 neighbours, round trip | {sequential['client_ms']['p50']:.3f} | {sequential['client_ms']['p99']:.3f} | |",
-        f"| `/avoid` throughput | | | {throughput['requests_per_s']:.0f} requests/s, {threads} client threads, {elapsed:.1f} s |",
+        f"| `/avoid` throughput, 1 worker | | | {throughput['requests_per_s']:.0f} requests/s, {threads} client threads, {elapsed:.1f} s |",
+        f"| `/avoid` throughput, `--workers {workers}` | | | {workers_tp['requests_per_s']:.0f} requests/s, {threads} client threads, {elapsed:.1f} s |",
+        f"| `/avoid`, 10 neighbours, round trip, `--workers {workers}` | {workers_tp['sequential_client_ms']['p50']:.3f} | {workers_tp['sequential_client_ms']['p99']:.3f} | one connection, after the throughput phase |",
         f"| `/avoid/batch`, 1000 agents, server-side | {batch['server_ms']['p50']:.2f} | {batch['server_ms']['p99']:.2f} | 30 requests |",
         f"| `/avoid/batch`, 1000 agents, round trip | {batch['client_ms']['p50']:.2f} | {batch['client_ms']['p99']:.2f} | |",
         *(f"| `/avoid/columns`, 10,000 agents, {k}, server-side | {columns[k]['server_ms']['p50']:.2f} | "
