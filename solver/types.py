@@ -38,10 +38,11 @@ def trusted(cls: Any, **fields: Any) -> Any:
     HTTP edge validates with pydantic): skips ``__post_init__``'s checks. Vectors must be
     tuples of floats of one dimension; numbers in range."""
     obj = object.__new__(cls)
-    values = dict(_defaults_of(cls))
+    values = _defaults_of(cls).copy()
     values.update(fields)
     if hasattr(obj, "__dict__"):
-        obj.__dict__.update(values)  # a frozen dataclass's fields live in its __dict__
+        # A frozen dataclass's fields live in its __dict__: one fresh dict, set as it is.
+        object.__setattr__(obj, "__dict__", values)
     else:  # pragma: no cover - slotted classes
         for name, value in values.items():
             object.__setattr__(obj, name, value)
@@ -49,9 +50,10 @@ def trusted(cls: Any, **fields: Any) -> Any:
 
 
 @functools.cache
-def _defaults_of(cls: Any) -> tuple[tuple[str, Any], ...]:
-    """(name, default) of every field of a dataclass (the request path builds many)."""
-    return tuple((f.name, f.default) for f in dataclasses.fields(cls))
+def _defaults_of(cls: Any) -> dict[str, Any]:
+    """{name: default} of every field of a dataclass (the request path builds many;
+    callers copy it)."""
+    return {f.name: f.default for f in dataclasses.fields(cls)}
 
 
 def vector(value: Any, name: str, dim: int | None = None) -> tuple[float, ...]:

@@ -334,6 +334,10 @@ def run(
             for b in bodies:
                 _request(conn, "/avoid", b)
             workers_tp = _throughput(port, bodies, seconds, threads, client_processes)
+            # A fresh connection: the server closes idle keep-alive ones after 5 s.
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+            for b in bodies:
+                _request(conn, "/avoid", b)
             mrtt = [_request(conn, "/avoid", bodies[i % len(bodies)])[0]
                     for i in range(min(requests, 1000))]  # fmt: skip
             workers_tp["workers"] = workers
