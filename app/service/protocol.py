@@ -5,6 +5,11 @@ slow bodies, but not a client that sends its headers a byte at a time (slowloris
 connections would otherwise stay open for good. Here the request line and headers must
 arrive within ``header_timeout_s`` of the connection (or of a request's first byte), or
 the connection is closed.
+
+It also sends a response in one piece: uvicorn writes the status line and headers, then
+the body, as two socket sends (two TCP segments with TCP_NODELAY); the writes of one
+event-loop iteration are joined into one send here (:class:`CoalescingTransport`). On
+loopback the kernel's share of a send is a large part of a small request's cost.
 """
 
 from __future__ import annotations
@@ -15,13 +20,55 @@ from typing import Any
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 
+class CoalescingTransport:
+    """A transport whose small writes within one event-loop iteration leave in one send
+    (at the end of the iteration, or before a large write or a close); everything else
+    is the wrapped transport's."""
+
+    #: Writes at least this large go out at once (after what is pending): no extra copy.
+    DIRECT = 65536
+
+    def __init__(self, transport: asyncio.Transport, loop: asyncio.AbstractEventLoop) -> None:
+        self._transport = transport
+        self._loop = loop
+        self._pending: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        if len(data) >= self.DIRECT:
+            self.flush()
+            self._transport.write(data)
+            return
+        if not self._pending:
+            self._loop.call_soon(self.flush)
+        self._pending.append(bytes(data))
+
+    def flush(self) -> None:
+        if self._pending:
+            data = b"".join(self._pending)
+            self._pending.clear()
+            if not self._transport.is_closing():
+                self._transport.write(data)
+
+    def close(self) -> None:
+        self.flush()
+        self._transport.close()
+
+    def get_write_buffer_size(self) -> int:
+        return self._transport.get_write_buffer_size() + sum(len(b) for b in self._pending)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._transport, name)
+
+
 class HeaderDeadlineProtocol(HttpToolsProtocol):
-    """HttpToolsProtocol that closes connections whose headers are late."""
+    """HttpToolsProtocol that closes connections whose headers are late (and sends each
+    response in one piece)."""
 
     header_timeout_s = 10.0
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-        super().connection_made(transport)
+        joined = CoalescingTransport(transport, self.loop)
+        super().connection_made(joined)  # type: ignore[arg-type]
         self._deadline: asyncio.TimerHandle | None = None
         self._arm()
 

@@ -7,8 +7,10 @@ the server-side figures, which come from the ``Server-Timing`` header):
 * ``/avoid`` with 10 neighbours, one connection, sequential: latency p50/p99;
 * ``/avoid`` with 10 neighbours, ``--threads`` connections for ``--seconds``: throughput,
   against that service and against ``swarmvo serve --workers N`` (``--workers``, default
-  2); the client threads are spread over ``--client-processes`` processes so that the
-  client's own GIL does not cap the figure;
+  2); the client threads (keep-alive sockets sending prepared request bytes and reading
+  each answer by its content-length: a client lighter than ``http.client``) are spread
+  over ``--client-processes`` processes so that the client's own GIL does not cap the
+  figure;
 * ``/avoid/batch`` with 1000 agents: latency;
 * ``/avoid/columns`` with 10,000 agents, JSON and msgpack (raw float64 columns): the
   server-side time beyond the selection itself, per agent;
@@ -197,26 +199,34 @@ def _columns(port: int, rng: np.random.Generator, repeat: int = 15) -> dict[str,
 
 
 CLIENT = (
-    "import http.client, json, sys, threading, time\n"
+    "import json, socket, sys, threading, time\n"
     "port, threads, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])\n"
+    "start = float(sys.argv[4])  # wall clock, the same for every client process\n"
     "bodies = [b.encode() for b in json.loads(sys.stdin.read())]\n"
+    "reqs = [b'POST /avoid HTTP/1.1\\r\\nHost: 127.0.0.1\\r\\nContent-Type: application/json\\r\\n'\n"
+    "        b'Content-Length: ' + str(len(b)).encode() + b'\\r\\n\\r\\n' + b for b in bodies]\n"
     "counts = [0] * threads\n"
-    "start = time.perf_counter() + 0.5\n"
     "stop = start + seconds\n"
     "def work(k):\n"
-    "    c = http.client.HTTPConnection('127.0.0.1', port, timeout=10)\n"
-    "    i = k\n"
-    "    while time.perf_counter() < start:\n"
+    "    s = socket.create_connection(('127.0.0.1', port))\n"
+    "    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)\n"
+    "    i, buf = k, b''\n"
+    "    while time.time() < start:\n"
     "        time.sleep(0.001)\n"
-    "    while time.perf_counter() < stop:\n"
-    "        c.request('POST', '/avoid', body=bodies[i % len(bodies)],\n"
-    "                  headers={'Content-Type': 'application/json'})\n"
-    "        r = c.getresponse(); r.read()\n"
-    "        if r.status != 200: raise SystemExit(f'HTTP {r.status}')\n"
+    "    while time.time() < stop:\n"
+    "        s.sendall(reqs[i % len(reqs)])\n"
+    "        while b'\\r\\n\\r\\n' not in buf:\n"
+    "            buf += s.recv(65536)\n"
+    "        head, _, buf = buf.partition(b'\\r\\n\\r\\n')\n"
+    "        if not head.startswith(b'HTTP/1.1 200'): raise SystemExit(head[:80])\n"
+    "        n = int(head.lower().split(b'content-length:')[1].split(b'\\r\\n')[0])\n"
+    "        while len(buf) < n:\n"
+    "            buf += s.recv(65536)\n"
+    "        buf = buf[n:]\n"
     "        counts[k] += 1; i += 1\n"
     "ts = [threading.Thread(target=work, args=(k,)) for k in range(threads)]\n"
     "[t.start() for t in ts]; [t.join() for t in ts]\n"
-    "print(json.dumps({'requests': sum(counts), 'seconds': seconds}))\n"
+    "print(json.dumps({'requests': sum(counts), 'late': time.time() - stop}))\n"
 )
 
 
@@ -224,16 +234,23 @@ def _throughput(
     port: int, bodies: list[bytes], seconds: float, threads: int, processes: int
 ) -> dict[str, Any]:
     """/avoid requests per second from ``threads`` keep-alive connections spread over
-    ``processes`` client processes, all started together for ``seconds``."""
+    ``processes`` client processes, all counting over the same ``seconds`` of wall clock."""
     per = [threads // processes + (1 if k < threads % processes else 0) for k in range(processes)]
     payload = json.dumps([b.decode() for b in bodies])
-    procs = [subprocess.Popen([sys.executable, "-c", CLIENT, str(port), str(n), str(seconds)],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    start = time.time() + 3.0  # every client process started and fed by then
+    procs = [subprocess.Popen([sys.executable, "-c", CLIENT, str(port), str(n), str(seconds),
+                               repr(start)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True)
              for n in per if n > 0]  # fmt: skip
+    for p in procs:  # all fed before any is waited for: they run at once
+        assert p.stdin is not None
+        p.stdin.write(payload)
+        p.stdin.close()
     total = 0
     for p in procs:
-        out, _ = p.communicate(payload, timeout=seconds + 60)
-        if p.returncode != 0:
+        assert p.stdout is not None
+        out = p.stdout.read()
+        if p.wait(seconds + 60) != 0 or time.time() < start:
             raise RuntimeError(f"a client process failed (exit {p.returncode})")
         total += json.loads(out)["requests"]
     return {"threads": threads, "client_processes": len(procs), "seconds": seconds,

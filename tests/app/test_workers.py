@@ -5,6 +5,7 @@ worker is listed, fetched and cancelled through another; metrics sum over worker
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
@@ -98,3 +99,7 @@ def test_live_service_with_two_workers(served):
         assert s.request("GET", f"/jobs/{small_id}")[1]["state"] == "done"
     code, text = s.request("GET", "/metrics")
     assert 'swarmvo_jobs{state="done"} 1.0' in text.decode()
+    s.stop()
+    log = s.proc.stderr.read().decode()  # type: ignore[union-attr]
+    shared = re.search(r"metrics in (\S+)", log)
+    assert shared and not Path(shared.group(1)).exists()  # the run's directory is removed
