@@ -436,10 +436,11 @@ def run(
         "# HTTP benchmark", "",
         f"`{result['command']}` on {m['cpu']} ({m['cores']} cores), {result['date']}. One uvicorn worker "
         "(uvloop, httptools) in its own process, then the same service with "
-        f"`swarmvo serve --workers {workers}` for the last throughput row; clients are stdlib "
-        "`http.client` keep-alive connections in threads, spread over "
-        f"{client_processes} client processes for throughput. Server-side: the `Server-Timing` "
-        "header (request in to response start).", "",
+        f"`swarmvo serve --workers {workers}` for the `--workers` rows. Latency: a stdlib "
+        "`http.client` keep-alive connection, one request at a time. Throughput: keep-alive "
+        f"sockets sending prepared request bytes, in threads spread over {client_processes} "
+        "client processes. Server-side: the `Server-Timing` header (request in to response "
+        "start).", "",
         "| measure | p50 ms | p99 ms | |", "|---|---:|---:|---|",
         f"| `/avoid`, 10 neighbours, server-side | {sequential['server_ms']['p50']:.3f} | {sequential['server_ms']['p99']:.3f} | {requests} sequential requests |",
         f"| `/avoid`, 10 neighbours, round trip | {sequential['client_ms']['p50']:.3f} | {sequential['client_ms']['p99']:.3f} | |",
