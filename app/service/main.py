@@ -152,7 +152,12 @@ class HeavyGate:
     unknown length): at most ``slots`` at once, the others waiting before their bodies
     are read. A large ``POST /avoid`` is parsed and answered in a worker process
     (:func:`app.avoid.decide_json`): validating 1,000 neighbours takes about 15 ms of
-    CPU, which on the event loop would delay /healthz by as much per request."""
+    CPU, which on the event loop would delay /healthz by as much per request.
+
+    It is also where the JSON fast paths are: a small ``POST /avoid`` and every JSON
+    ``POST /avoid/batch`` are parsed by pydantic's JSON parser and answered here
+    (:func:`app.avoid.prepare_json`, :func:`app.avoid.prepare_batch_json` with the
+    route's :func:`app.service.routes.batch_answer`), without the router."""
 
     PATHS = ("/avoid", "/avoid/batch")
 

@@ -106,6 +106,10 @@ def test_serve_refuses_bad_settings():
     p = subprocess.run([sys.executable, "-m", "app.cli", "serve"], env=env_port,
                        capture_output=True, timeout=120)  # fmt: skip
     one_line_error(p, 2, "port")
+    p = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--workers", "0"],
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True,
+                       timeout=120)  # fmt: skip
+    one_line_error(p, 2, "http_workers")
 
 
 def test_make_serve_passes_host_and_port_only_when_given():
