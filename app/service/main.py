@@ -5,7 +5,8 @@ Routes live in :mod:`app.service.routes` (one router per resource), validation i
 :mod:`app.service.pool`, jobs in :mod:`app.service.jobs`; errors map to HTTP in one place
 (:func:`_install_error_handlers`). The ASGI middlewares, outermost first: request
 metrics, the bearer token (every path but /healthz), the body limit (413/408, body
-buffered), the gate for large selection requests.
+buffered), the gate for selection requests (small /avoid answered there), the shortcut
+of /healthz.
 """
 
 from __future__ import annotations
@@ -18,19 +19,33 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
+import orjson
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import __version__
-from app.avoid import BadRequest, answer_or_error, decide_json, prepare_json, stop_answer
+from app.avoid import (
+    BadRequest,
+    answer_or_error,
+    decide_json,
+    prepare_batch_json,
+    prepare_json,
+    stop_answer,
+)
 from app.schemas import format_errors
 from app.service.columnar import columns_router
 from app.service.jobs import JobRunner, JobStore
 from app.service.metrics import Metrics, RequestMetrics
 from app.service.pool import SelectionPool
-from app.service.routes import avoid_router, jobs_router, system_router
+from app.service.routes import (
+    avoid_router,
+    batch_answer,
+    health_body,
+    jobs_router,
+    system_router,
+)
 from app.service.settings import Settings
 from app.service.ui import install_console
 from solver.select import warmup
@@ -61,6 +76,7 @@ class BodyLimit:
             await self.app(scope, receive, send)
             return
         too_large = {"detail": f"body: larger than {self.limit} bytes"}
+        has_body = False
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
                 try:
@@ -70,6 +86,14 @@ class BodyLimit:
                 if declared > self.limit or declared < 0:
                     await _send_json(send, 413, too_large)
                     return
+                has_body = has_body or declared > 0
+            elif name == b"transfer-encoding":
+                has_body = True
+        if not has_body:
+            # Neither a length nor chunks (GET /healthz, /metrics...): HTTP/1.1 says no
+            # body follows, so there is nothing to bound or to wait for.
+            await self.app(scope, receive, send)
+            return
 
         async def read() -> bytes | None:
             """The whole body; None once a 413 is sent or the client went away."""
@@ -89,13 +113,23 @@ class BodyLimit:
                     return b"".join(chunks)
 
         try:
-            whole = await asyncio.wait_for(read(), self.timeout_s)
+            whole = await _within(read(), self.timeout_s)
         except asyncio.TimeoutError:
             await _send_json(send, 408, {"detail": f"body: not received within {self.timeout_s} s"})
             return
         if whole is None:
             return
         await self.app(scope, _replay(whole, receive), send)
+
+
+async def _within(aw: Any, seconds: float) -> Any:
+    """``await aw`` with a deadline: asyncio.timeout where there is one (Python 3.11+:
+    no extra task per request, as wait_for makes), else wait_for."""
+    timeout = getattr(asyncio, "timeout", None)
+    if timeout is None:  # pragma: no cover - Python 3.10
+        return await asyncio.wait_for(aw, seconds)
+    async with timeout(seconds):
+        return await aw
 
 
 def _replay(body: bytes, receive: Any) -> Any:
@@ -118,7 +152,12 @@ class HeavyGate:
     unknown length): at most ``slots`` at once, the others waiting before their bodies
     are read. A large ``POST /avoid`` is parsed and answered in a worker process
     (:func:`app.avoid.decide_json`): validating 1,000 neighbours takes about 15 ms of
-    CPU, which on the event loop would delay /healthz by as much per request."""
+    CPU, which on the event loop would delay /healthz by as much per request.
+
+    It is also where the JSON fast paths are: a small ``POST /avoid`` and every JSON
+    ``POST /avoid/batch`` are parsed by pydantic's JSON parser and answered here
+    (:func:`app.avoid.prepare_json`, :func:`app.avoid.prepare_batch_json` with the
+    route's :func:`app.service.routes.batch_answer`), without the router."""
 
     PATHS = ("/avoid", "/avoid/batch")
 
@@ -137,14 +176,17 @@ class HeavyGate:
         for name, value in scope.get("headers", ()):
             if name == b"content-length" and value.isdigit():
                 size = int(value)
+        path = scope["path"]
+        # The fast paths: pydantic parses the raw JSON itself and the answer is sent as
+        # it is, without the router's request and response models (the same validation,
+        # bounds and answer; about 0.25 ms less per /avoid, half of a 1000-agent batch).
+        batch = path == "/avoid/batch" and scope["method"] == "POST" and _is_json(scope)
         if 0 <= size <= self.threshold:
-            if scope["path"] == "/avoid" and scope["method"] == "POST" and _is_json(scope):
-                # The fast path: pydantic parses the raw JSON itself and the answer is
-                # sent as it is, without the router's request and response models (the
-                # same validation, bounds and answer; about 0.25 ms less per request).
+            if (path == "/avoid" and scope["method"] == "POST" and _is_json(scope)) or batch:
                 message = await receive()  # the whole body: BodyLimit (outside) buffered it
                 raw = message.get("body", b"")
-                if await self._answer_small(scope, raw, send):
+                answer = self._answer_batch if batch else self._answer_small
+                if await answer(scope, raw, send):
                     return
                 await self.app(scope, _replay(raw, receive), send)
                 return
@@ -153,14 +195,29 @@ class HeavyGate:
         if self._sem is None:  # created in the serving loop
             self._sem = asyncio.Semaphore(self._slots)
         async with self._sem:
-            if scope["path"] != "/avoid" or scope["method"] != "POST":
+            if not batch and (path != "/avoid" or scope["method"] != "POST"):
                 await self.app(scope, receive, send)
                 return
             message = await receive()  # the whole body: BodyLimit (outside) buffered it
             raw = message.get("body", b"")
-            if await self._answer(scope, raw, send):
+            if await (self._answer_batch if batch else self._answer)(scope, raw, send):
                 return
             await self.app(scope, _replay(raw, receive), send)
+
+    async def _answer_batch(self, scope: Any, raw: bytes, send: Any) -> bool:
+        """Answer a JSON /avoid/batch as the route does (routes.batch_answer)."""
+        cfg = self.cfg
+        code, body, req, opts, work = prepare_batch_json(
+            raw, cfg.max_agents, cfg.max_neighbors, cfg.max_batch_work, cfg.default_method,
+            cfg.default_solver)  # fmt: skip
+        headers = None
+        if req is not None:
+            code, body, headers = await batch_answer(scope["app"].state, req, opts, work)
+        assert body is not None
+        scope["route"] = _BATCH_ROUTE  # for the metrics' route label
+        extra = [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
+        await _send_raw(send, code, orjson.dumps(body), extra)
+        return True
 
     async def _answer_small(self, scope: Any, raw: bytes, send: Any) -> bool:
         """Answer a small /avoid: inline when its work is at most ``inline_work``, else in
@@ -212,10 +269,34 @@ class HeavyGate:
 
 
 class _Route:
-    path = "/avoid"
+    """What the metrics read of a route (its template) for requests answered before the
+    router."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
 
 
-_AVOID_ROUTE = _Route()
+_AVOID_ROUTE = _Route("/avoid")
+_BATCH_ROUTE = _Route("/avoid/batch")
+_HEALTH_ROUTE = _Route("/healthz")
+
+
+class Shortcuts:
+    """ASGI middleware, innermost: ``GET /healthz`` answered without the router. Matching
+    the path against every route and solving the route's dependencies costs more than
+    the answer (liveness probes should cost what a bare route does). The metrics, the
+    Server-Timing header and the body limit (outside) still apply; the route itself stays
+    for the OpenAPI document and answers the same body (routes.health_body)."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http" and scope["path"] == "/healthz" and scope["method"] == "GET":
+            scope["route"] = _HEALTH_ROUTE
+            await _send_raw(send, 200, health_body(scope["app"].state.store))
+            return
+        await self.app(scope, receive, send)
 
 
 def _is_json(scope: Any) -> bool:
@@ -268,7 +349,12 @@ class TokenGate:
 async def _send_json(
     send: Any, status: int, body: dict[str, Any], extra: list[tuple[bytes, bytes]] | None = None
 ) -> None:
-    data = json.dumps(body).encode()
+    await _send_raw(send, status, orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY), extra)
+
+
+async def _send_raw(
+    send: Any, status: int, data: bytes, extra: list[tuple[bytes, bytes]] | None = None
+) -> None:
     headers = [(b"content-type", b"application/json"), (b"content-length", str(len(data)).encode())]
     await send(
         {"type": "http.response.start", "status": status, "headers": headers + (extra or [])}
@@ -345,6 +431,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.runner = runner
     app.state.pool = pool
     app.state.metrics = Metrics(store.counts)
+    app.add_middleware(Shortcuts)
     app.add_middleware(HeavyGate, slots=cfg.solver_processes, threshold=cfg.inline_bytes,
                        settings=cfg)  # fmt: skip
     app.add_middleware(BodyLimit, limit=cfg.max_body_bytes, timeout_s=cfg.body_timeout_s)
