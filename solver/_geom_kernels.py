@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from ._jit import njit
 
 _TINY = 1e-12
@@ -503,3 +505,95 @@ def safe_horizon(dim, v, va, P, V, RR, ALPHA, TAU, J, MARGIN, tau):
             full = False
         h = min(h, t)
     return h, full
+
+
+@njit
+def batch_arrays(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, obs_pos,
+                 obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights):  # fmt: skip
+    """Every array of a constraint batch (see :class:`solver.constraints.ConstraintBatch`)
+    of the agents 0..n-1 (``idx`` (n, J)) among the bodies ``pos`` ... ``coop`` (m, ...):
+    the one builder, for a swarm and for one request (a swarm of the agent and its
+    neighbours) alike.
+
+    Rows ``[limits | obstacles | neighbours]``: the 3D limits (``limits`` = (vertical
+    speed, altitude floor, altitude ceiling), NaN for none; floor and ceiling reached over
+    ``tau``), the static circles/spheres (:func:`obstacle_rows`, horizon ``obstacle_tau``),
+    the neighbours (:func:`neighbor_rows`, horizon ``tau``). Balls: the speed ball and,
+    with ``accel`` [m/s^2] (NaN for none), the velocities reachable within ``dt``; a
+    vehicle too fast to get under its speed limit this step gets a speed ball that just
+    touches the reachable one (``speed_raised``). ``weights`` (d,) per axis."""
+    n, J = idx.shape
+    d = pos.shape[1]
+    O = obs_pos.shape[1]
+    L = 4 if d == 3 else 0
+    K = L + O + J
+    N = np.empty((n, K, d))
+    b = np.empty((n, K))
+    vo_pos = np.empty((n, O + J, d))
+    vo_vel = np.empty((n, O + J, d))
+    vo_radius = np.empty((n, O + J))
+    vo_tau = np.empty((n, O + J))
+    vo_alpha = np.empty((n, O + J))
+    vo_margin = np.empty((n, O + J))
+    vz, alt_min, alt_max = limits
+    for i in range(n):
+        # Limit rows not in use are padding (N = 0, b = -1).
+        for r in range(L):
+            for a in range(d):
+                N[i, r, a] = 0.0
+            b[i, r] = -1.0
+        if d == 3:
+            if not math.isnan(vz):
+                N[i, 0, 2] = -1.0
+                b[i, 0] = -vz
+                N[i, 1, 2] = 1.0
+                b[i, 1] = -vz
+            if not math.isnan(alt_min):
+                N[i, 2, 2] = 1.0
+                b[i, 2] = (alt_min - pos[i, 2]) / tau
+            if not math.isnan(alt_max):
+                N[i, 3, 2] = -1.0
+                b[i, 3] = -(alt_max - pos[i, 2]) / tau
+        for j in range(O):
+            for a in range(d):
+                vo_vel[i, j, a] = 0.0
+            vo_alpha[i, j] = 1.0
+    if O:
+        obstacle_rows(method, pos, vel, pref, radius, speed, margin, obs_pos, obs_radius,
+                      obs_valid, obstacle_tau, dt, N, b, L, vo_pos, vo_radius, vo_tau,
+                      vo_margin)  # fmt: skip
+    if J:
+        neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, tau,
+                      dt, N, b, L + O, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha, vo_margin,
+                      O)  # fmt: skip
+    centers = np.zeros((n, 2, d))
+    radii = np.empty((n, 2))
+    n_balls = np.empty(n, dtype=np.int64)
+    raised = np.zeros(n, dtype=np.bool_)
+    W = np.empty((n, d))
+    P0 = np.empty((n, d))
+    V0 = np.empty((n, d))
+    for i in range(n):
+        for a in range(d):
+            W[i, a] = weights[a]
+            P0[i, a] = pref[i, a]
+            V0[i, a] = vel[i, a]
+        radii[i, 0] = speed[i]
+        radii[i, 1] = speed[i]
+        n_balls[i] = 1
+        if not math.isnan(accel):
+            dv = accel * dt
+            s2 = 0.0
+            for a in range(d):
+                centers[i, 1, a] = vel[i, a]
+                s2 += vel[i, a] * vel[i, a]
+            radii[i, 1] = dv
+            n_balls[i] = 2
+            reach = math.sqrt(s2) - dv
+            if reach > speed[i]:
+                raised[i] = True
+                radii[i, 0] = reach * (1.0 + 1e-12) + 1e-12
+    count = np.full(n, K, dtype=np.int64)
+    return (N, b, count, np.full(n, L, dtype=np.int64), np.full(n, L + O, dtype=np.int64),
+            centers, radii, n_balls, W, P0, V0, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha,
+            np.full(n, O + J, dtype=np.int64), vo_margin, raised)  # fmt: skip

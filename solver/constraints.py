@@ -25,8 +25,7 @@ from ._geom_kernels import (
     METHOD_ORCA,
     METHOD_RVO,
     METHOD_VO,
-    neighbor_rows,
-    obstacle_rows,
+    batch_arrays,
     pair_margin,
 )
 from .obstacles import add_shape_rows, row_labels, split_obstacles
@@ -192,116 +191,53 @@ def build_batch(
     """
     if options.method not in ("orca", "vo", "rvo"):
         raise ValueError(f"options.method: {options.method!r} has no half-space form")
-    position = np.ascontiguousarray(position, dtype=float)
-    velocity = np.ascontiguousarray(velocity, dtype=float)
-    preferred = np.ascontiguousarray(preferred, dtype=float)
-    nbr_index = np.ascontiguousarray(nbr_index, dtype=np.int64)
-    n, J = nbr_index.shape
-    d = position.shape[1]
-    speed = np.ascontiguousarray(max_speed, dtype=float)
-    max_speed = speed[:n]
-    O = obs_pos.shape[1]
-    L = 4 if d == 3 else 0
-    K = L + O + J
-    margin = math.nan if options.safety_margin is None else float(options.safety_margin)
-    dt = options.time_step
-
-    normals = np.empty((n, K, d))
-    offsets = np.empty((n, K))
-    # Limit rows not in use are padding (N = 0, b = -1); the row kernels write the rest.
-    normals[:, :L] = 0.0
-    offsets[:, :L] = -1.0
-
-    if d == 3:
-        z = position[:n, 2]
-        tau_alt = options.time_horizon
-        if options.max_vertical_speed is not None:
-            vz = options.max_vertical_speed
-            normals[:, 0, 2] = -1.0
-            offsets[:, 0] = -vz
-            normals[:, 1, 2] = 1.0
-            offsets[:, 1] = -vz
-        if options.altitude_min is not None:
-            normals[:, 2, 2] = 1.0
-            offsets[:, 2] = (options.altitude_min - z) / tau_alt
-        if options.altitude_max is not None:
-            normals[:, 3, 2] = -1.0
-            offsets[:, 3] = -(options.altitude_max - z) / tau_alt
-
-    # The row kernels write every slot they own; obstacles leave vo_vel 0 and vo_alpha 1.
-    vo_pos = np.empty((n, O + J, d))
-    vo_vel = np.empty((n, O + J, d))
-    vo_radius = np.empty((n, O + J))
-    vo_tau = np.empty((n, O + J))
-    vo_alpha = np.empty((n, O + J))
-    vo_margin = np.empty((n, O + J))
-    if O:
-        vo_vel[:, :O] = 0.0
-        vo_alpha[:, :O] = 1.0
-
-    method = METHOD_CODE[options.method]
-    radius = np.ascontiguousarray(radius, dtype=float)
-    if O:
-        obstacle_rows(method, position, velocity, preferred, radius, speed, margin,
-                      np.ascontiguousarray(obs_pos, dtype=float),
-                      np.ascontiguousarray(obs_radius, dtype=float), np.ascontiguousarray(obs_valid),
-                      options.obstacle_tau, dt, normals, offsets, L, vo_pos, vo_radius, vo_tau,
-                      vo_margin)  # fmt: skip
-    if J:
-        resp = np.full((n, J), np.nan) if nbr_resp is None else np.ascontiguousarray(nbr_resp)
-        neighbor_rows(method, position, velocity, preferred, radius, speed, margin,
-                      np.ascontiguousarray(priority, dtype=float),
-                      np.ascontiguousarray(cooperative, dtype=np.bool_), resp, nbr_index,
-                      options.time_horizon, dt, normals, offsets, L + O, vo_pos, vo_vel,
-                      vo_radius, vo_tau, vo_alpha, vo_margin, O)  # fmt: skip
-
-    # Balls: speed (centre 0) and, with an acceleration bound, reachable velocities.
-    agent_v = velocity[:n]
-    centers = np.zeros((n, 2, d))
-    radii = np.empty((n, 2))
-    radii[:, 0] = max_speed
-    radii[:, 1] = max_speed
-    n_balls = np.ones(n, dtype=np.int64)
-    speed_raised = np.zeros(n, dtype=bool)
-    if options.max_acceleration is not None:
-        dv = options.max_acceleration * dt
-        centers[:, 1] = agent_v
-        radii[:, 1] = dv
-        n_balls[:] = 2
-        # A vehicle faster than max_speed + dv cannot get under max_speed this step:
-        # let the speed ball touch the reachable ball so the problem stays well posed.
-        reach = np.linalg.norm(agent_v, axis=1) - dv
-        speed_raised = reach > max_speed
-        radii[:, 0] = np.where(speed_raised, reach * (1.0 + 1e-12) + 1e-12, max_speed)
-
+    d = np.shape(position)[1]
     if options.weights and len(options.weights) != d:
         raise ValueError(f"options.weights: has {len(options.weights)} components, problem is {d}D")
-    weights = np.empty((n, d))
-    weights[:] = options.weights if options.weights else 1.0
+    n, J = np.shape(nbr_index)
+    arrays = batch_arrays(
+        METHOD_CODE[options.method], np.ascontiguousarray(position, dtype=float),
+        np.ascontiguousarray(velocity, dtype=float), np.ascontiguousarray(preferred, dtype=float),
+        np.ascontiguousarray(radius, dtype=float), np.ascontiguousarray(max_speed, dtype=float),
+        math.nan if options.safety_margin is None else float(options.safety_margin),
+        np.ascontiguousarray(priority, dtype=float),
+        np.ascontiguousarray(cooperative, dtype=np.bool_),
+        np.full((n, J), np.nan) if nbr_resp is None else np.ascontiguousarray(nbr_resp, dtype=float),
+        np.ascontiguousarray(nbr_index, dtype=np.int64),
+        np.ascontiguousarray(obs_pos, dtype=float), np.ascontiguousarray(obs_radius, dtype=float),
+        np.ascontiguousarray(obs_valid, dtype=np.bool_), limit_values(options),
+        options.time_horizon, options.obstacle_tau, options.time_step, _nan_if_none(options.max_acceleration),
+        weight_vector(options, d),
+    )  # fmt: skip
+    return batch_of(d, int(np.shape(obs_pos)[1]), arrays)
 
-    return ConstraintBatch(
-        dim=d,
-        normals=normals,
-        offsets=offsets,
-        count=np.full(n, K, dtype=np.int64),
-        n_limits=np.full(n, L, dtype=np.int64),
-        n_hard=np.full(n, L + O, dtype=np.int64),
-        ball_centers=centers,
-        ball_radii=radii,
-        n_balls=n_balls,
-        weights=weights,
-        preferred=np.ascontiguousarray(preferred[:n]),
-        velocity=np.ascontiguousarray(agent_v),
-        vo_pos=vo_pos,
-        vo_vel=vo_vel,
-        vo_radius=vo_radius,
-        vo_tau=vo_tau,
-        vo_alpha=vo_alpha,
-        vo_count=np.full(n, O + J, dtype=np.int64),
-        vo_margin=vo_margin,
-        n_obstacles=O,
-        speed_raised=speed_raised,
-    )
+
+def limit_values(options: Options) -> tuple[float, float, float]:
+    """(vertical speed, altitude floor, altitude ceiling) of the 3D limit rows, NaN: none."""
+    return (_nan_if_none(options.max_vertical_speed), _nan_if_none(options.altitude_min),
+            _nan_if_none(options.altitude_max))  # fmt: skip
+
+
+def weight_vector(options: Options, d: int) -> Array:
+    """The per-axis weights (d,) of the objective (ones by default)."""
+    return np.asarray(options.weights, dtype=float) if options.weights else np.ones(d)
+
+
+def _nan_if_none(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+#: The fields of a ConstraintBatch in the order :func:`batch_arrays` returns them.
+_BATCH_FIELDS = ("normals", "offsets", "count", "n_limits", "n_hard", "ball_centers",
+                 "ball_radii", "n_balls", "weights", "preferred", "velocity", "vo_pos",
+                 "vo_vel", "vo_radius", "vo_tau", "vo_alpha", "vo_count", "vo_margin",
+                 "speed_raised")  # fmt: skip
+
+
+def batch_of(d: int, n_obstacles: int, arrays: tuple[Any, ...]) -> ConstraintBatch:
+    """The ConstraintBatch of :func:`batch_arrays`'s arrays (``n_obstacles`` circles/spheres)."""
+    return ConstraintBatch(dim=d, n_obstacles=n_obstacles,
+                           **dict(zip(_BATCH_FIELDS, arrays, strict=True)))  # fmt: skip
 
 
 def check_dimensions(
