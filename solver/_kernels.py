@@ -30,7 +30,16 @@ from collections import namedtuple
 
 import numpy as np
 
-from ._geom_kernels import _pair_row, safe_horizon, tiebreak, vec, vec1, vo_hit
+from ._geom_kernels import (
+    _pair_row,
+    batch_arrays,
+    min_time_to_contact,
+    safe_horizon,
+    tiebreak,
+    vec,
+    vec1,
+    vo_hit,
+)
 from ._jit import njit
 
 EPS = 1e-10  # feasibility tolerance of a half-space [m/s]
@@ -893,3 +902,71 @@ def safe_horizons(dim, v, V0, P, V, RR, ALPHA, TAU, count, margin, tau, out_h, o
                                margin[i], tau)  # fmt: skip
         out_h[i] = h
         out_full[i] = full
+
+
+@njit
+def tight(N, b, v, C, R, m, tol, in_use, at):
+    """Which rows of one agent are in use (not padding) and tight at v (|violation| <=
+    tol), into ``in_use``/``at`` (K,); returns (speed ball tight, acceleration ball tight)."""
+    d = N.shape[1]
+    for r in range(N.shape[0]):
+        used = False
+        lhs = 0.0
+        for a in range(d):
+            used = used or N[r, a] != 0.0
+            lhs += N[r, a] * v[a]
+        in_use[r] = used
+        at[r] = used and abs(b[r] - lhs) <= tol
+    s0 = 0.0
+    s1 = 0.0
+    for a in range(d):
+        s0 += v[a] * v[a]
+        s1 += (v[a] - C[1, a]) ** 2 if m == 2 else 0.0
+    return abs(math.sqrt(s0) - R[0]) <= tol, m == 2 and abs(math.sqrt(s1) - R[1]) <= tol
+
+
+@njit
+def select_one(method, table, obs_pos, obs_radius, margin, limits, tau, obstacle_tau, dt, accel,
+               weights, opt, tol):  # fmt: skip
+    """One agent's whole selection with the built-in solver, in one call: the batch of
+    the agent (body 0 of ``table``) and its neighbours (the other rows) by
+    :func:`batch_arrays`, the chain (:func:`solve_batch`), then which rows are tight
+    (:func:`tight`) and the earliest contact at the answer.
+
+    ``table`` (J + 1, 3 d + 5): position, velocity, preferred velocity, radius, speed
+    limit, priority, cooperative (0/1), share of the avoiding (NaN: none) per body.
+    Returns (velocity, status, first failing row, safe horizon [s], row count, limit rows,
+    speed raised, in_use, tight rows, speed tight, acceleration tight, earliest contact
+    [s]): scalars and small arrays (boxing objects costs more than the solve)."""
+    d = (table.shape[1] - 5) // 3
+    J = table.shape[0] - 1
+    c = 3 * d
+    idx = np.empty((1, J), dtype=np.int64)
+    resp = np.empty((1, J))
+    for j in range(J):
+        idx[0, j] = j + 1
+        resp[0, j] = table[j + 1, c + 4]
+    coop = np.empty(J + 1, dtype=np.bool_)
+    for k in range(J + 1):
+        coop[k] = table[k, c + 3] != 0.0
+    O = obs_pos.shape[1]
+    arrays = batch_arrays(method, np.ascontiguousarray(table[:, 0:d]),
+                          np.ascontiguousarray(table[:, d : 2 * d]),
+                          np.ascontiguousarray(table[:, 2 * d : c]),
+                          np.ascontiguousarray(table[:, c]), np.ascontiguousarray(table[:, c + 1]),
+                          margin, np.ascontiguousarray(table[:, c + 2]), coop, resp, idx, obs_pos,
+                          obs_radius, np.ones((1, O), dtype=np.bool_), limits, tau, obstacle_tau,
+                          dt, accel, weights)  # fmt: skip
+    N, b, count, nlim, nhard, C, R, m, W, P0, V0, P, V, RR, TAU, ALPHA, vcount, MARGIN, up = arrays
+    out = ChainOut(np.empty((1, d)), np.empty(1, dtype=np.int64), np.empty(1, dtype=np.int64),
+                   np.empty(1))  # fmt: skip
+    solve_batch(d, QPArrays(N, b, count, nlim, nhard), BallArrays(C, R, m), GoalArrays(W, P0, V0),
+                VOArrays(P, V, RR, TAU, ALPHA, vcount, MARGIN), opt, out)  # fmt: skip
+    K = N.shape[1]
+    in_use = np.empty(K, dtype=np.bool_)
+    at = np.empty(K, dtype=np.bool_)
+    v = out.v[0]
+    speed_at, accel_at = tight(N[0], b[0], v, C[0], R[0], m[0], tol, in_use, at)
+    mttc = min_time_to_contact(P[0], V[0], RR[0], MARGIN[0], v)
+    return (v, out.status[0], out.fail[0], out.horizon[0], count[0], nlim[0], up[0], in_use, at,
+            speed_at, accel_at, mttc)  # fmt: skip

@@ -272,21 +272,7 @@ def build_constraints(
     d = check_dimensions(agent, neighbors, obstacles)
     J = len(neighbors)
     O = len(obstacles)
-    # One table of the bodies (the agent first), converted in one call: a request's cost
-    # is mostly per-call overhead, not arithmetic. Columns: position, velocity,
-    # preferred, radius, max_speed, priority, cooperative, responsibility (NaN: none).
-    nan = math.nan
-    top = agent.max_speed
-    zero = (0.0,) * d
-    table = np.array(
-        [(*agent.position, *agent.velocity, *agent.preferred_velocity, agent.radius, top,
-          agent.priority, 1.0, nan)]
-        + [(*nb.position, *nb.velocity, *zero, nb.radius,
-            top if nb.max_speed is None else nb.max_speed, nb.priority,
-            1.0 if nb.cooperative else 0.0,
-            nan if nb.responsibility is None else nb.responsibility) for nb in neighbors],
-        dtype=float,
-    ).reshape(J + 1, 3 * d + 5)  # fmt: skip
+    table = body_table(agent, neighbors, d)
     c = 3 * d
     batch = build_batch(
         opts,
@@ -306,6 +292,35 @@ def build_constraints(
     return add_shape_rows(constraint_set(batch, 0), agent, shapes, opts)
 
 
+def body_table(agent: Agent, neighbors: Sequence[Neighbor], d: int) -> Array:
+    """One request's bodies (the agent first, then its neighbours) as one (J + 1, 3 d + 5)
+    table, converted in one call (a request's cost is mostly per-call overhead, not
+    arithmetic). Columns: position, velocity, preferred velocity, radius, speed limit,
+    priority, cooperative (0/1), share of the avoiding (NaN: none)."""
+    nan = math.nan
+    top = agent.max_speed
+    zero = (0.0,) * d
+    return np.array(
+        [(*agent.position, *agent.velocity, *agent.preferred_velocity, agent.radius, top,
+          agent.priority, 1.0, nan)]
+        + [(*nb.position, *nb.velocity, *zero, nb.radius,
+            top if nb.max_speed is None else nb.max_speed, nb.priority,
+            1.0 if nb.cooperative else 0.0,
+            nan if nb.responsibility is None else nb.responsibility) for nb in neighbors],
+        dtype=float,
+    ).reshape(len(neighbors) + 1, 3 * d + 5)  # fmt: skip
+
+
+def labels_of(dim: int, n_limits: int, n_obstacles: int, n_neighbors: int) -> tuple[str, ...]:
+    """The row labels of one agent: the limits (and any rows of polygon/box/polytope
+    obstacles, solver/obstacles.py), the circles/spheres, the neighbours."""
+    return (
+        row_labels(n_limits, LIMIT_LABELS_3D[: 4 if dim == 3 else 0])
+        + tuple(f"obstacle:{k}" for k in range(n_obstacles))
+        + tuple(f"neighbor:{k}" for k in range(n_neighbors))
+    )
+
+
 def constraint_set(batch: ConstraintBatch, i: int) -> ConstraintSet:
     """Agent i of a batch as a :class:`ConstraintSet` (rows labelled by kind and slot):
     the one way a set is made, for a request and for an agent of a swarm alike."""
@@ -321,12 +336,7 @@ def constraint_set(batch: ConstraintBatch, i: int) -> ConstraintSet:
     L = int(batch.n_limits[i])
     O = batch.n_obstacles
     J = int(batch.count[i]) - L - O
-    labels = (
-        # The real limits, then any rows of polygon/box/polytope obstacles (solver/obstacles.py).
-        row_labels(L, LIMIT_LABELS_3D[: 4 if batch.dim == 3 else 0])
-        + tuple(f"obstacle:{k}" for k in range(O))
-        + tuple(f"neighbor:{k}" for k in range(J))
-    )
+    labels = labels_of(batch.dim, L, O, J)
     accel = int(batch.n_balls[i]) == 2
     return ConstraintSet(
         batch=one,

@@ -50,10 +50,15 @@ from .constraints import (
     METHOD_CODE,
     ConstraintBatch,
     ConstraintSet,
+    body_table,
     build_batch,
     build_constraints,
+    check_dimensions,
     constraint_set,
+    labels_of,
+    limit_values,
     unit_ball_grid,
+    weight_vector,
 )
 from .neighbors import find_neighbors
 from .obstacles import add_scene_rows, as_scene, split_obstacles
@@ -66,6 +71,9 @@ Array = NDArray[np.float64]
 
 #: Tolerance within which a constraint counts as active at the answer [m/s].
 ACTIVE_TOL = 1e-6
+SPEED_UNREACHABLE = (
+    "current speed exceeds max_speed + max_acceleration * time_step; braking at the limit"
+)
 
 _REACHABLE_STATUS = {
     "optimal": K.STATUS_OPTIMAL,
@@ -258,18 +266,21 @@ def verify(cs: ConstraintSet, v: Array | None, tol: float) -> str | None:
 def _active(
     cs: ConstraintSet, v: Array, in_use: NDArray[np.bool_] | None = None
 ) -> tuple[str, ...]:
-    """Labels of the rows (and balls) tight at ``v``; ``in_use``: ``cs.active_rows`` if
-    the caller has it already."""
-    rows = cs.active_rows if in_use is None else in_use
-    act = rows & (np.abs(cs.violations(v)) <= ACTIVE_TOL)
-    labels = [cs.labels[i] for i in np.flatnonzero(act).tolist()]
-    if abs(np.linalg.norm(v) - cs.speed_radius) <= ACTIVE_TOL:
+    """Labels of the rows (and balls) tight at ``v`` (:func:`solver._kernels.tight`, the
+    rule of both paths); ``in_use``: ``cs.active_rows`` if the caller has it already."""
+    b = cs.batch
+    K_ = b.normals.shape[1]
+    used = np.empty(K_, dtype=bool)
+    at = np.empty(K_, dtype=bool)
+    speed_at, accel_at = K.tight(b.normals[0], b.offsets[0], np.ascontiguousarray(v, dtype=float),
+                                 b.ball_centers[0], b.ball_radii[0], int(b.n_balls[0]), ACTIVE_TOL,
+                                 used, at)  # fmt: skip
+    if in_use is not None:
+        at &= in_use
+    labels = [cs.labels[i] for i in np.flatnonzero(at).tolist()]
+    if speed_at:
         labels.append("speed")
-    if (
-        cs.accel_center is not None
-        and cs.accel_radius is not None
-        and abs(np.linalg.norm(v - np.asarray(cs.accel_center)) - cs.accel_radius) <= ACTIVE_TOL
-    ):
+    if accel_at:
         labels.append("acceleration")
     return tuple(labels)
 
@@ -363,8 +374,14 @@ def select_velocity(
             raise ValueError("options.method: 'report' takes circle/sphere obstacles only")
         return select_report(agent, neighbors, obstacles, opts, t0)
 
-    cs = build_constraints(agent, neighbors, obstacles, opts)
     backend: Backend | None = registry.resolve(opts.solver)
+    if backend is not None and backend.name == "exact" and not agent.turn_limited:
+        circles, shapes = split_obstacles(obstacles)
+        if not shapes:
+            answer = _select_builtin(agent, neighbors, circles, opts, t0)
+            if answer is not None:
+                return answer
+    cs = build_constraints(agent, neighbors, obstacles, opts)
     if agent.turn_limited:
         limits = TurnLimits(agent.max_turn_rate, agent.min_speed, agent.max_climb_angle)
         turn = turn_limited_answer(cs, limits, opts, backend)
@@ -391,9 +408,7 @@ def select_velocity(
     elif fail < int(cs.batch.count[0]):
         diag["first_infeasible"] = cs.labels[fail]
     if bool(cs.batch.speed_raised[0]):
-        diag["speed_limit_unreachable"] = (
-            "current speed exceeds max_speed + max_acceleration * time_step; braking at the limit"
-        )
+        diag["speed_limit_unreachable"] = SPEED_UNREACHABLE
     in_use = cs.active_rows
     active = _active(cs, v, in_use)
     elapsed_us = (time.perf_counter() - t0) * 1e6
@@ -407,6 +422,58 @@ def select_velocity(
         safe_horizon_s=float(chain.safe_horizon[0]),
         active=active,
         min_time_to_collision=min_time_to_collision(cs.batch, 0, v),
+        diagnostics=diag,
+    )
+
+
+def _select_builtin(
+    agent: Agent,
+    neighbors: Sequence[Neighbor],
+    circles: Sequence[Obstacle],
+    opts: Options,
+    t0: float,
+) -> Selection | None:
+    """:func:`select_velocity` with the built-in solver and no shapes or turn limits, in one
+    compiled call (:func:`solver._kernels.select_one`: the same batch builder, chain and
+    tightness test as the general path); None for a non-finite answer (the general path
+    brakes)."""
+    d = check_dimensions(agent, neighbors, circles)
+    O = len(circles)
+    v_, code, fail, horizon, count, n_limits, raised, in_use, at, speed_at, accel_at, mttc = K.select_one(
+        METHOD_CODE[opts.method], body_table(agent, neighbors, d),
+        np.asarray([ob.position for ob in circles], dtype=float).reshape(1, O, d),
+        np.array([[ob.radius for ob in circles]], dtype=float).reshape(1, O),
+        math.nan if opts.safety_margin is None else float(opts.safety_margin),
+        limit_values(opts), opts.time_horizon, opts.obstacle_tau, opts.time_step,
+        math.nan if opts.max_acceleration is None else float(opts.max_acceleration),
+        weight_vector(opts, d), _chain_options(opts, d, False), ACTIVE_TOL,
+    )  # fmt: skip
+    v = v_.tolist()
+    if not all(map(math.isfinite, v)):
+        return None
+    labels = labels_of(d, n_limits, O, len(neighbors))
+    diag: dict[str, Any] = {}
+    if fail == K.FAIL_REGION:
+        diag["infeasible"] = "speed and acceleration balls do not meet"
+    elif fail < count:
+        diag["first_infeasible"] = labels[fail]
+    if raised:
+        diag["speed_limit_unreachable"] = SPEED_UNREACHABLE
+    active = [labels[i] for i in np.flatnonzero(at).tolist()]
+    if speed_at:
+        active.append("speed")
+    if accel_at:
+        active.append("acceleration")
+    return Selection(
+        velocity=tuple(x + 0.0 for x in v),  # + 0.0 turns -0.0 into 0.0
+        status=STATUS_BY_CODE[code],
+        solver="exact",
+        method=opts.method,
+        solve_time_us=(time.perf_counter() - t0) * 1e6,
+        n_constraints=int(np.count_nonzero(in_use)),
+        safe_horizon_s=float(horizon),
+        active=tuple(active),
+        min_time_to_collision=None if math.isinf(mttc) else float(mttc),
         diagnostics=diag,
     )
 

@@ -179,3 +179,53 @@ def test_grid_answer_is_outside_every_exact_vo(sc):
     assert sel.safe_horizon_s == 3.0
     assert not in_truncated_vo(P, X, Rr, 3.0).any()
     assert np.linalg.norm(sel.velocity) <= agent.max_speed + 1e-9
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    scene(max_n=12),
+    st.integers(0, 3),
+    st.sampled_from(["orca", "vo", "rvo"]),
+    st.booleans(),
+    st.booleans(),
+    st.sampled_from([("relaxed", "brake"), ("grid", "relaxed"), ("shorten", "relaxed", "brake")]),
+    st.data(),
+)
+def test_one_call_path_equals_the_general_path(sc, n_obs, method, accel, limits, fallback, data):
+    """select_velocity answers a request with the built-in solver in one compiled call; the
+    general path (constraint set, chain, labels in Python) must give the same Selection."""
+    import solver.select as S
+
+    agent, nbs = sc
+    d = agent.dim
+    nbs = [
+        Neighbor(nb.position, nb.velocity, nb.radius, cooperative=nb.cooperative,
+                 priority=data.draw(st.floats(0.5, 2.0)),
+                 responsibility=data.draw(st.none() | st.floats(0.05, 1.0)))
+        for nb in nbs
+    ]  # fmt: skip
+    obs = [Obstacle(tuple(data.draw(coord) for _ in range(d)), data.draw(radius))
+           for _ in range(n_obs)]  # fmt: skip
+    opts = Options(
+        method=method, solver="exact", fallback=fallback,
+        max_acceleration=8.0 if accel else None,
+        safety_margin=data.draw(st.none() | st.floats(0.0, 0.3)),
+        max_vertical_speed=1.5 if limits and d == 3 else None,
+        altitude_min=-20.0 if limits and d == 3 else None,
+        altitude_max=20.0 if limits and d == 3 else None,
+    )  # fmt: skip
+    fast = select_velocity(agent, nbs, obs, opts)
+    saved = S._select_builtin
+    S._select_builtin = lambda *a: None  # type: ignore[assignment]
+    try:
+        general = select_velocity(agent, nbs, obs, opts)
+    finally:
+        S._select_builtin = saved
+    assert fast.velocity == general.velocity
+    assert fast.status == general.status
+    assert fast.solver == general.solver == "exact"
+    assert fast.n_constraints == general.n_constraints
+    assert fast.safe_horizon_s == general.safe_horizon_s
+    assert fast.active == general.active
+    assert fast.min_time_to_collision == general.min_time_to_collision
+    assert fast.diagnostics == general.diagnostics
