@@ -7,7 +7,9 @@ direction of the edge to ``next[i]``, and whether it is convex; the edge of vert
 runs from ``point[i]`` to ``point[next[i]]``. The binary space partition built once by
 :func:`solver.obstacles.build_tree` (RVO2's obstacle kd-tree, with the same edge splits)
 finds the edges within range of an agent in the order RVO2 finds them, which the
-"already covered" test depends on.
+"already covered" test depends on. The swarm path asks a uniform grid of the edges
+instead (:func:`neighbor_lists`), which gives the tree traversal's answer -- the same
+edges in the same order -- without walking the tree for agents that no edge is near.
 
 3D: one half-space per polytope (or the ground) within range, through the polytope's
 point nearest the agent: a conservative linearisation of the truncated VO of the
@@ -274,31 +276,367 @@ def agent_obstacle_lines(px, py, vx, vy, radius, tau, point, unit_dir, convex, n
 
 
 @njit
-def polygon_rows(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, node_obs,
-                 node_left, node_right, root, out_N, out_b, out_count):  # fmt: skip
-    """RVO2's obstacle rows for every agent: out_N (n, K, 2), out_b (n, K), out_count (n,).
+def _reached(X, px, py, range_sq, point, nxt, node_obs, node_left, node_parent):
+    """Whether RVO2's traversal from an agent at (px, py) enters node X: at every ancestor
+    whose far side holds X, the agent is in range of the ancestor's line."""
+    C = X
+    A = node_parent[X]
+    while A >= 0:
+        o1 = node_obs[A]
+        o2 = nxt[o1]
+        lo = left_of(point[o1, 0], point[o1, 1], point[o2, 0], point[o2, 1], px, py)
+        if (node_left[A] == C) != (lo >= 0.0):
+            ex = point[o2, 0] - point[o1, 0]
+            ey = point[o2, 1] - point[o1, 1]
+            if not (lo * lo / (ex * ex + ey * ey) < range_sq):
+                return False
+        C = A
+        A = node_parent[A]
+    return True
 
-    Range as RVO2's computeNeighbors: (tau * max_speed + radius)^2. Returns the largest
-    number of rows any agent needed; if it exceeds K the caller calls again with more.
-    Unused rows are padding (N = 0, b = -1).
+
+@njit
+def _before(X, Y, px, py, point, nxt, node_obs, node_left, node_parent, node_depth):
+    """Whether RVO2's traversal from an agent at (px, py) meets node X's edge before node
+    Y's (X != Y): at their lowest common ancestor, the near side comes first, then the
+    ancestor's own edge, then the far side."""
+    x = X
+    y = Y
+    cx = -1  # the child of the common ancestor on the way to X (-1: X is the ancestor)
+    cy = -1
+    while node_depth[x] > node_depth[y]:
+        cx = x
+        x = node_parent[x]
+    while node_depth[y] > node_depth[x]:
+        cy = y
+        y = node_parent[y]
+    while x != y:
+        cx = x
+        x = node_parent[x]
+        cy = y
+        y = node_parent[y]
+    o1 = node_obs[x]
+    o2 = nxt[o1]
+    lo = left_of(point[o1, 0], point[o1, 1], point[o2, 0], point[o2, 1], px, py)
+    near_left = lo >= 0.0
+    if cx < 0:  # X is the ancestor: before Y unless Y is on the near side
+        return (node_left[x] == cy) != near_left
+    return (node_left[x] == cx) == near_left
+
+
+@njit
+def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
+    """RVO2's obstacle neighbours of every agent (the edges :func:`_query_tree` returns, in
+    its order): vertex ids ``ids[start[i]:start[i + 1]]`` of agent i, nearest first. Range
+    as RVO2's computeNeighbors: tau * max_speed + radius. ``tree`` and ``grid``:
+    :meth:`solver.obstacles.ObstacleSet2D.kernel_args`.
+
+    Through the cells of a uniform grid (:func:`build_grid`) around each agent instead of
+    a tree traversal, when there is a grid and the query is finite. Every edge within
+    range lies in a cell the range circle reaches. An edge counts when RVO2's traversal
+    would take it: its own node's tests, as :func:`_query_tree` makes them, and the
+    traversal reaching its node -- sure when the edge is nearer than the range by more
+    than ``slack`` (how far the edge reaches across the lines of the ancestors whose far
+    side holds it), else checked along its ancestors. Equal distances keep RVO2's
+    traversal order. One loop, no call per agent (a call with this many arrays costs
+    more than most agents' whole query).
     """
+    node_obs, node_left, node_right, root, node_parent, node_depth, node_of, slack = tree
+    grid_f, grid_i, cell_start, ent_id, ent_pt, ring = grid
     n = P.shape[0]
-    K = out_N.shape[1]
     m = point.shape[0]
     T = max(node_obs.shape[0], 1)
     stack_node = np.empty(2 * T + 2, dtype=np.int64)
     stack_phase = np.empty(2 * T + 2, dtype=np.int64)
+    stamp = np.full(max(m, 1), -1, dtype=np.int64)  # != i: edge not yet taken for agent i
     nb = np.empty(max(m, 1), dtype=np.int64)
     nb_dist = np.empty(max(m, 1))
-    lp = np.empty((max(m, 1), 2))
-    ld = np.empty((max(m, 1), 2))
+    first = np.zeros(n, dtype=np.int64)
+    size = np.zeros(n, dtype=np.int64)
+    ids = np.empty(max(4 * n, 16), dtype=np.int64)
+    used = 0
+    x0 = grid_f[0]
+    y0 = grid_f[1]
+    h = grid_f[2]
+    NX = grid_i[0]
+    NY = grid_i[1]
+    for tag in _grid_order(P, grid_f, grid_i):
+        px = P[tag, 0]
+        py = P[tag, 1]
+        rng = tau * max_speed[tag] + radius[tag]
+        range_sq = rng * rng
+        count = 0
+        if not (NX > 0 and math.isfinite(px) and math.isfinite(py) and math.isfinite(range_sq)):
+            count = _query_tree(px, py, range_sq, point, nxt, node_obs, node_left, node_right,
+                                root, stack_node, stack_phase, nb, nb_dist)  # fmt: skip
+        else:
+            r = math.sqrt(range_sq) * (1.0 + 1e-9) + grid_f[3]
+            fx = math.floor((px - x0) / h)
+            fy = math.floor((py - y0) / h)
+            # Columns in reach (none when no edge is filed within ring[cell] cells of the
+            # agent's: then none is in range).
+            ix0 = int(min(max(math.floor((px - r - x0) / h), 0.0), NX))
+            ix1 = int(max(min(math.floor((px + r - x0) / h), NX - 1.0), -1.0))
+            if 0.0 <= fx < NX and 0.0 <= fy < NY and (ring[int(fx) * NY + int(fy)] - 2) * h > r:
+                ix1 = -1
+            pre = range_sq * (1.0 + 1e-9) + grid_f[3] * grid_f[3]
+            for ix in range(ix0, ix1 + 1):
+                # The cells of this column the range circle reaches.
+                gap = max(x0 + ix * h - px, px - (x0 + (ix + 1) * h), 0.0)
+                if gap > r:
+                    continue
+                dy = math.sqrt(r * r - gap * gap) * (1.0 + 1e-9) + grid_f[3]
+                fy0 = math.floor((py - dy - y0) / h)
+                fy1 = math.floor((py + dy - y0) / h)
+                iy0 = int(min(max(fy0, 0.0), NY))
+                iy1 = int(max(min(fy1, NY - 1.0), -1.0))
+                if iy1 < iy0:
+                    continue
+                for k in range(cell_start[ix * NY + iy0], cell_start[ix * NY + iy1 + 1]):
+                    ax = ent_pt[k, 0]
+                    ay = ent_pt[k, 1]
+                    bx = ent_pt[k, 2]
+                    by = ent_pt[k, 3]
+                    lo = left_of(ax, ay, bx, by, px, py)
+                    ex = bx - ax
+                    ey = by - ay
+                    # A cheap superset of the tests below (no division, one branch):
+                    # facing, and line and bounding box in range.
+                    gx = max(min(ax, bx) - px, px - max(ax, bx), 0.0)
+                    gy = max(min(ay, by) - py, py - max(ay, by), 0.0)
+                    if not (
+                        (lo < 0.0)
+                        & (lo * lo < pre * (ex * ex + ey * ey))
+                        & (gx * gx + gy * gy < pre)
+                    ):
+                        continue
+                    # The tests of _query_tree, as it makes them.
+                    if not (lo * lo / (ex * ex + ey * ey) < range_sq):
+                        continue
+                    d = dist_sq_point_segment(ax, ay, bx, by, px, py)
+                    if not (d < range_sq):
+                        continue
+                    e = ent_id[k]
+                    if stamp[e] == tag or count >= nb.shape[0]:
+                        continue
+                    stamp[e] = tag
+                    X = node_of[e]
+                    sure = (math.sqrt(d) + slack[X]) ** 2 < range_sq * (1.0 - 1e-9)
+                    if not sure and not _reached(X, px, py, range_sq, point, nxt, node_obs,
+                                                 node_left, node_parent):  # fmt: skip
+                        continue
+                    i = count
+                    count += 1
+                    while i > 0 and (
+                        d < nb_dist[i - 1]
+                        or (
+                            d == nb_dist[i - 1]
+                            and _before(
+                                X,
+                                node_of[nb[i - 1]],
+                                px,
+                                py,
+                                point,
+                                nxt,
+                                node_obs,
+                                node_left,
+                                node_parent,
+                                node_depth,
+                            )  # fmt: skip
+                        )
+                    ):
+                        nb[i] = nb[i - 1]
+                        nb_dist[i] = nb_dist[i - 1]
+                        i -= 1
+                    nb[i] = e
+                    nb_dist[i] = d
+        if used + count > ids.shape[0]:
+            grown = np.empty(2 * (used + count), dtype=np.int64)
+            grown[:used] = ids[:used]
+            ids = grown
+        first[tag] = used
+        size[tag] = count
+        ids[used : used + count] = nb[:count]
+        used += count
+    # In agent order.
+    start = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        start[i + 1] = start[i] + size[i]
+    out = np.empty(start[n], dtype=np.int64)
+    for i in range(n):
+        out[start[i] : start[i + 1]] = ids[first[i] : first[i] + size[i]]
+    return start, out
+
+
+@njit
+def tree_links(node_obs, node_left, node_right, m, node_parent, node_depth, node_of):
+    """Each node's parent (-1 at the root) and depth, and each edge's node."""
+    T = node_obs.shape[0]
+    for v in range(m):
+        node_of[v] = -1
+    for node in range(T):
+        node_parent[node] = -1
+    for node in range(T):
+        node_of[node_obs[node]] = node
+        for child in (node_left[node], node_right[node]):
+            if child >= 0:
+                node_parent[child] = node
+    for node in range(T):  # parents come before their children
+        p = node_parent[node]
+        node_depth[node] = 0 if p < 0 else node_depth[p] + 1
+
+
+@njit
+def tree_slack(point, nxt, node_obs, node_left, node_parent, tol, out):
+    """out[node]: how far [m] the node's edge reaches across the line of an ancestor whose
+    other side it was filed under (0 but for RVO2's 1e-5 classification tolerance and
+    split points' rounding), plus ``tol``; inf under a zero-length line."""
+    for X in range(node_obs.shape[0]):
+        o1 = node_obs[X]
+        o2 = nxt[o1]
+        s = 0.0
+        C = X
+        A = node_parent[X]
+        while A >= 0:
+            a1 = node_obs[A]
+            a2 = nxt[a1]
+            ex = point[a2, 0] - point[a1, 0]
+            ey = point[a2, 1] - point[a1, 1]
+            ee = ex * ex + ey * ey
+            if not (ee > 0.0):
+                s = np.inf
+                break
+            l1 = left_of(point[a1, 0], point[a1, 1], point[a2, 0], point[a2, 1], point[o1, 0],
+                         point[o1, 1])  # fmt: skip
+            l2 = left_of(point[a1, 0], point[a1, 1], point[a2, 0], point[a2, 1], point[o2, 0],
+                         point[o2, 1])  # fmt: skip
+            v = max(-l1, -l2, 0.0) if node_left[A] == C else max(l1, l2, 0.0)
+            s = max(s, v / math.sqrt(ee))
+            C = A
+            A = node_parent[A]
+        out[X] = s + tol
+
+
+@njit
+def _file_edges(point, nxt, x0, y0, h, NX, NY, counts, ent_id, ent_pt):
+    """build_grid's two passes: count the edges of each cell in counts[c + 1] (ent_id
+    empty), or file them at counts[c], counts[c] + 1, ... (then counts[c] ends where the
+    cell's list ends)."""
+    lim = (0.7072 * h) ** 2
+    fill = ent_id.shape[0] > 0
+    for e in range(point.shape[0]):
+        f = nxt[e]
+        ax = point[e, 0]
+        ay = point[e, 1]
+        bx = point[f, 0]
+        by = point[f, 1]
+        jx0 = max(int(math.floor((min(ax, bx) - x0) / h)) - 1, 0)
+        jx1 = min(int(math.floor((max(ax, bx) - x0) / h)) + 1, NX - 1)
+        jy0 = max(int(math.floor((min(ay, by) - y0) / h)) - 1, 0)
+        jy1 = min(int(math.floor((max(ay, by) - y0) / h)) + 1, NY - 1)
+        for ix in range(jx0, jx1 + 1):
+            cx = x0 + (ix + 0.5) * h
+            for iy in range(jy0, jy1 + 1):
+                cy = y0 + (iy + 0.5) * h
+                if dist_sq_point_segment(ax, ay, bx, by, cx, cy) > lim:
+                    continue
+                c = ix * NY + iy
+                if not fill:
+                    counts[c + 1] += 1
+                    continue
+                k = counts[c]
+                counts[c] += 1
+                ent_id[k] = e
+                ent_pt[k, 0] = ax
+                ent_pt[k, 1] = ay
+                ent_pt[k, 2] = bx
+                ent_pt[k, 3] = by
+
+
+@njit
+def build_grid(point, nxt, x0, y0, h, NX, NY):
+    """A uniform grid of cells h [m] wide from (x0, y0), NX by NY: for each cell (row-major,
+    cell ix * NY + iy) the edges crossing it (an edge is filed in every cell whose centre is
+    within h / sqrt(2) of it, with a margin). Returns (cell_start, ent_id, ent_pt, ring): the
+    edges of cell c are ent_id[cell_start[c]:cell_start[c + 1]], ent_pt their end points,
+    and ring, per cell, how many cells away the nearest cell with an edge is."""
+    cells = NX * NY
+    start = np.zeros(cells + 1, dtype=np.int64)
+    _file_edges(point, nxt, x0, y0, h, NX, NY, start, np.empty(0, dtype=np.int64),
+                np.empty((0, 4)))  # fmt: skip
+    for c in range(cells):
+        start[c + 1] += start[c]
+    total = start[cells]
+    ent_id = np.empty(total, dtype=np.int64)
+    ent_pt = np.empty((total, 4))
+    cursor = start.copy()
+    if total > 0:
+        _file_edges(point, nxt, x0, y0, h, NX, NY, cursor, ent_id, ent_pt)
+    # ring[c]: the Chebyshev distance (in cells) from c to the nearest cell with an edge
+    # (two chamfer sweeps, exact for that metric).
+    big = NX + NY + 2
+    ring = np.empty(cells, dtype=np.int64)
+    for c in range(cells):
+        ring[c] = 0 if start[c + 1] > start[c] else big
+    for ix in range(NX):
+        for iy in range(NY):
+            c = ix * NY + iy
+            for jx, jy in ((ix - 1, iy - 1), (ix - 1, iy), (ix - 1, iy + 1), (ix, iy - 1)):
+                if 0 <= jx < NX and 0 <= jy < NY:
+                    ring[c] = min(ring[c], ring[jx * NY + jy] + 1)
+    for ix in range(NX - 1, -1, -1):
+        for iy in range(NY - 1, -1, -1):
+            c = ix * NY + iy
+            for jx, jy in ((ix + 1, iy + 1), (ix + 1, iy), (ix + 1, iy - 1), (ix, iy + 1)):
+                if 0 <= jx < NX and 0 <= jy < NY:
+                    ring[c] = min(ring[c], ring[jx * NY + jy] + 1)
+    return start, ent_id, ent_pt, ring
+
+
+@njit
+def _grid_order(P, grid_f, grid_i):
+    """The agents in the order of their grid cells (row-major), so that consecutive
+    queries read the same cells from the cache."""
+    n = P.shape[0]
+    key = np.zeros(n, dtype=np.int64)
+    NX = grid_i[0]
+    NY = grid_i[1]
+    if NX > 0:
+        for i in range(n):
+            fx = (P[i, 0] - grid_f[0]) / grid_f[2]
+            fy = (P[i, 1] - grid_f[1]) / grid_f[2]
+            if math.isfinite(fx) and math.isfinite(fy):
+                ix = int(min(max(fx, 0.0), NX - 1.0))
+                iy = int(min(max(fy, 0.0), NY - 1.0))
+                key[i] = ix * NY + iy
+    return np.argsort(key)
+
+
+@njit
+def polygon_rows(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid,
+                 out_N, out_b, out_count):  # fmt: skip
+    """RVO2's obstacle rows for every agent: out_N (n, K, 2), out_b (n, K), out_count (n,).
+
+    From the obstacle neighbours of :func:`neighbor_lists` (same ``tree``, ``grid``).
+    Returns the largest number of rows any agent needed; if it exceeds K the caller calls
+    again with more. Unused rows are padding (N = 0, b = -1).
+    """
+    n = P.shape[0]
+    K = out_N.shape[1]
+    start, ids = neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid)
+    w = 1
+    for i in range(n):
+        w = max(w, start[i + 1] - start[i])
+    lp = np.empty((w, 2))
+    ld = np.empty((w, 2))
     need = 0
     for i in range(n):
-        rng = tau * max_speed[i] + radius[i]
-        c = _query_tree(P[i, 0], P[i, 1], rng * rng, point, nxt, node_obs, node_left, node_right,
-                        root, stack_node, stack_phase, nb, nb_dist)  # fmt: skip
-        cnt = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
-                                   unit_dir, convex, nxt, prev, nb, c, lp, ld)  # fmt: skip
+        c = start[i + 1] - start[i]
+        cnt = 0
+        if c > 0:
+            cnt = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
+                                       unit_dir, convex, nxt, prev, ids[start[i] : start[i + 1]],
+                                       c, lp, ld)  # fmt: skip
         need = max(need, cnt)
         w = min(cnt, K)
         for k in range(w):
@@ -313,23 +651,6 @@ def polygon_rows(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, pre
             out_b[i, k] = -1.0
         out_count[i] = cnt
     return need
-
-
-@njit
-def obstacle_neighbor_count(P, radius, max_speed, tau, point, nxt, node_obs, node_left,
-                            node_right, root, out):  # fmt: skip
-    """Number of obstacle edges each agent takes into account (RVO2's
-    getAgentNumObstacleNeighbors); out (n,)."""
-    m = point.shape[0]
-    T = max(node_obs.shape[0], 1)
-    stack_node = np.empty(2 * T + 2, dtype=np.int64)
-    stack_phase = np.empty(2 * T + 2, dtype=np.int64)
-    nb = np.empty(max(m, 1), dtype=np.int64)
-    nb_dist = np.empty(max(m, 1))
-    for i in range(P.shape[0]):
-        rng = tau * max_speed[i] + radius[i]
-        out[i] = _query_tree(P[i, 0], P[i, 1], rng * rng, point, nxt, node_obs, node_left,
-                             node_right, root, stack_node, stack_phase, nb, nb_dist)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------ 3D

@@ -267,6 +267,10 @@ class ObstacleSet2D:
         self.node_left = np.zeros(0, dtype=np.int64)
         self.node_right = np.zeros(0, dtype=np.int64)
         self.root = -1
+        self._links: tuple[Any, ...] = ()  # node parents, depths, edges' nodes, slacks
+        self._scale = 1.0
+        self._extent: tuple[Array, Array] | None = None
+        self._grids: dict[float, tuple[Any, ...]] = {}
 
     @classmethod
     def from_polygons(cls, polygons: Iterable[Polygon]) -> ObstacleSet2D:
@@ -323,6 +327,19 @@ class ObstacleSet2D:
         self.node_obs = np.ascontiguousarray(arr[:, 0])
         self.node_left = np.ascontiguousarray(arr[:, 1])
         self.node_right = np.ascontiguousarray(arr[:, 2])
+        # What the grid query needs to give the tree's answer (solver/_obstacle_kernels.py).
+        T, m = len(self.node_obs), len(self._point)
+        parent = np.empty(T, dtype=np.int64)
+        depth = np.empty(T, dtype=np.int64)
+        node_of = np.empty(m, dtype=np.int64)
+        OK.tree_links(self.node_obs, self.node_left, self.node_right, m, parent, depth, node_of)
+        self._scale = 1.0 + (float(np.max(np.abs(self.point))) if m else 0.0)
+        slack = np.empty(T)
+        OK.tree_slack(self.point, self.next, self.node_obs, self.node_left, parent,
+                      1e-10 * self._scale, slack)  # fmt: skip
+        self._links = (parent, depth, node_of, slack)
+        self._extent = (self.point.min(axis=0), self.point.max(axis=0)) if m else None
+        self._grids = {}
         self.processed = True
 
     def _build(self, ids: list[int], nodes: list[list[int]]) -> int:
@@ -384,34 +401,86 @@ class ObstacleSet2D:
             work.append((lefts, me, 1))
         return root
 
+    def kernel_args(self, reach: Array, grid: bool = True) -> tuple[Any, Any]:
+        """The tree and the grid, as :func:`solver._obstacle_kernels.polygon_rows` takes them,
+        for agents whose ranges are ``reach`` [m]; ``grid=False``: RVO2's tree traversal only
+        (the reference the grid query is tested against)."""
+        tree = (self.node_obs, self.node_left, self.node_right, self.root, *self._links)
+        return tree, self._grid(reach if grid else None)
+
+    def _grid(self, reach: Array | None) -> tuple[Any, ...]:
+        # Cells about as wide as the largest range (a power of two, so that calls with
+        # nearly the same ranges share one grid), at most ~4 per edge plus 65,536.
+        m = self.num_vertices
+        r = float(np.max(reach)) if reach is not None and m and np.size(reach) else math.nan
+        if not (math.isfinite(r) and r > 0.0) and reach is not None and m:
+            ok = np.asarray(reach, dtype=float)
+            ok = ok[np.isfinite(ok) & (ok > 0.0)]
+            r = float(ok.max()) if ok.size else math.nan
+        if not (math.isfinite(r) and r > 0.0):
+            return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64),
+                    np.zeros(0, dtype=np.int64), np.zeros((0, 4)), np.zeros(0, dtype=np.int64))  # fmt: skip
+        assert self._extent is not None
+        lo, hi = self._extent
+        h = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
+        cap = 4 * m + 65_536
+        while True:
+            nx, ny = int((hi[0] - lo[0]) / h) + 3, int((hi[1] - lo[1]) / h) + 3
+            if nx * ny <= cap:
+                break
+            h *= 2.0
+        got = self._grids.get(h)
+        if got is None:
+            x0, y0 = float(lo[0]) - h, float(lo[1]) - h
+            got = (np.array([x0, y0, h, 1e-10 * self._scale]), np.array([nx, ny], dtype=np.int64),
+                   *OK.build_grid(self.point, self.next, x0, y0, h, nx, ny))  # fmt: skip
+            if len(self._grids) >= 4:
+                self._grids.clear()
+            self._grids[h] = got
+        return got
+
     def rows(
         self, P: Array, V: Array, radius: Array, max_speed: Array, tau: float
     ) -> tuple[Array, Array]:
         """RVO2's obstacle rows of every agent: (normals (n, K, 2), offsets (n, K))."""
         n = P.shape[0]
+        radius = np.ascontiguousarray(radius, dtype=float)
+        max_speed = np.ascontiguousarray(max_speed, dtype=float)
+        tree, grid = self.kernel_args(tau * max_speed + radius)
         K = 8
         while True:
             N = np.empty((n, K, 2))
             b = np.empty((n, K))
             cnt = np.empty(n, dtype=np.int64)
             need = OK.polygon_rows(
-                np.ascontiguousarray(P), np.ascontiguousarray(V), np.ascontiguousarray(radius),
-                np.ascontiguousarray(max_speed), float(tau), self.point, self.unit_dir,
-                self.convex, self.next, self.prev, self.node_obs, self.node_left,
-                self.node_right, self.root, N, b, cnt,
+                np.ascontiguousarray(P), np.ascontiguousarray(V), radius, max_speed, float(tau),
+                self.point, self.unit_dir, self.convex, self.next, self.prev, tree, grid, N, b,
+                cnt,
             )  # fmt: skip
             if need <= K:
                 k = max(int(need), 0)
                 return N[:, :k], b[:, :k]
             K = int(need)
 
+    def neighbors(
+        self, P: Array, radius: Array, max_speed: Array, tau: float, grid: bool = True
+    ) -> list[IntArray]:
+        """RVO2's obstacle neighbours of each agent: vertex ids, nearest first (``grid=False``:
+        by RVO2's tree traversal, the reference)."""
+        radius = np.ascontiguousarray(radius, dtype=float)
+        max_speed = np.ascontiguousarray(max_speed, dtype=float)
+        tree, g = self.kernel_args(tau * max_speed + radius, grid)
+        start, ids = OK.neighbor_lists(np.ascontiguousarray(P, dtype=float), radius, max_speed,
+                                       float(tau), self.point, self.next, tree, g)  # fmt: skip
+        return [ids[start[i] : start[i + 1]] for i in range(P.shape[0])]
+
     def neighbor_counts(self, P: Array, radius: Array, max_speed: Array, tau: float) -> IntArray:
-        out = np.empty(P.shape[0], dtype=np.int64)
-        OK.obstacle_neighbor_count(
-            np.ascontiguousarray(P), np.ascontiguousarray(radius), np.ascontiguousarray(max_speed),
-            float(tau), self.point, self.next, self.node_obs, self.node_left, self.node_right,
-            self.root, out,
-        )  # fmt: skip
+        radius = np.ascontiguousarray(radius, dtype=float)
+        max_speed = np.ascontiguousarray(max_speed, dtype=float)
+        tree, grid = self.kernel_args(tau * max_speed + radius)
+        start, _ids = OK.neighbor_lists(np.ascontiguousarray(P, dtype=float), radius, max_speed,
+                                        float(tau), self.point, self.next, tree, grid)  # fmt: skip
+        out: IntArray = np.diff(start)
         return out
 
     def query_visibility(self, q1: Sequence[float], q2: Sequence[float], radius: float) -> bool:
