@@ -333,7 +333,7 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
 
     Through the cells of a uniform grid (:func:`build_grid`) around each agent instead of
     a tree traversal, when there is a grid and the query is finite. Every edge within
-    range lies in a cell the range circle reaches. An edge counts when RVO2's traversal
+    range lies in a cell of the box around the range circle. An edge counts when RVO2's traversal
     would take it: its own node's tests, as :func:`_query_tree` makes them, and the
     traversal reaching its node -- sure when the edge is nearer than the range by more
     than ``slack`` (how far the edge reaches across the lines of the ancestors whose far
@@ -360,7 +360,7 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
     h = grid_f[2]
     NX = grid_i[0]
     NY = grid_i[1]
-    for tag in _grid_order(P, grid_f, grid_i):
+    for tag in range(n):
         px = P[tag, 0]
         py = P[tag, 1]
         rng = tau * max_speed[tag] + radius[tag]
@@ -373,25 +373,18 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
             r = math.sqrt(range_sq) * (1.0 + 1e-9) + grid_f[3]
             fx = math.floor((px - x0) / h)
             fy = math.floor((py - y0) / h)
-            # Columns in reach (none when no edge is filed within ring[cell] cells of the
+            # The cells in reach (none when no edge is filed within ring[cell] cells of the
             # agent's: then none is in range).
             ix0 = int(min(max(math.floor((px - r - x0) / h), 0.0), NX))
             ix1 = int(max(min(math.floor((px + r - x0) / h), NX - 1.0), -1.0))
             if 0.0 <= fx < NX and 0.0 <= fy < NY and (ring[int(fx) * NY + int(fy)] - 2) * h > r:
                 ix1 = -1
+            iy0 = int(min(max(math.floor((py - r - y0) / h), 0.0), NY))
+            iy1 = int(max(min(math.floor((py + r - y0) / h), NY - 1.0), -1.0))
+            if iy1 < iy0:
+                ix1 = -1
             pre = range_sq * (1.0 + 1e-9) + grid_f[3] * grid_f[3]
             for ix in range(ix0, ix1 + 1):
-                # The cells of this column the range circle reaches.
-                gap = max(x0 + ix * h - px, px - (x0 + (ix + 1) * h), 0.0)
-                if gap > r:
-                    continue
-                dy = math.sqrt(r * r - gap * gap) * (1.0 + 1e-9) + grid_f[3]
-                fy0 = math.floor((py - dy - y0) / h)
-                fy1 = math.floor((py + dy - y0) / h)
-                iy0 = int(min(max(fy0, 0.0), NY))
-                iy1 = int(max(min(fy1, NY - 1.0), -1.0))
-                if iy1 < iy0:
-                    continue
                 for k in range(cell_start[ix * NY + iy0], cell_start[ix * NY + iy1 + 1]):
                     ax = ent_pt[k, 0]
                     ay = ent_pt[k, 1]
@@ -594,63 +587,69 @@ def build_grid(point, nxt, x0, y0, h, NX, NY):
 
 
 @njit
-def _grid_order(P, grid_f, grid_i):
-    """The agents in the order of their grid cells (row-major), so that consecutive
-    queries read the same cells from the cache."""
+def polygon_lines(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid):
+    """RVO2's obstacle rows of every agent, from the obstacle neighbours of
+    :func:`neighbor_lists` (same ``tree``, ``grid``): rows[start[i]:start[i + 1]] are agent
+    i's, each (normal x, normal y, offset)."""
     n = P.shape[0]
-    key = np.zeros(n, dtype=np.int64)
-    NX = grid_i[0]
-    NY = grid_i[1]
-    if NX > 0:
-        for i in range(n):
-            fx = (P[i, 0] - grid_f[0]) / grid_f[2]
-            fy = (P[i, 1] - grid_f[1]) / grid_f[2]
-            if math.isfinite(fx) and math.isfinite(fy):
-                ix = int(min(max(fx, 0.0), NX - 1.0))
-                iy = int(min(max(fy, 0.0), NY - 1.0))
-                key[i] = ix * NY + iy
-    return np.argsort(key)
+    nb_start, ids = neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid)
+    w = 1
+    for i in range(n):
+        w = max(w, nb_start[i + 1] - nb_start[i])
+    lp = np.empty((w, 2))
+    ld = np.empty((w, 2))
+    start = np.zeros(n + 1, dtype=np.int64)
+    rows = np.empty((max(ids.shape[0], 1), 3))  # at most one row per neighbour
+    used = 0
+    for i in range(n):
+        c = nb_start[i + 1] - nb_start[i]
+        if c > 0:
+            cnt = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
+                                       unit_dir, convex, nxt, prev,
+                                       ids[nb_start[i] : nb_start[i + 1]], c, lp, ld)  # fmt: skip
+            for k in range(cnt):
+                nx = -ld[k, 1]
+                ny = ld[k, 0]
+                rows[used, 0] = nx
+                rows[used, 1] = ny
+                rows[used, 2] = nx * lp[k, 0] + ny * lp[k, 1]
+                used += 1
+        start[i + 1] = used
+    return start, rows
 
 
 @njit
-def polygon_rows(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid,
-                 out_N, out_b, out_count):  # fmt: skip
-    """RVO2's obstacle rows for every agent: out_N (n, K, 2), out_b (n, K), out_count (n,).
-
-    From the obstacle neighbours of :func:`neighbor_lists` (same ``tree``, ``grid``).
-    Returns the largest number of rows any agent needed; if it exceeds K the caller calls
-    again with more. Unused rows are padding (N = 0, b = -1).
-    """
-    n = P.shape[0]
-    K = out_N.shape[1]
-    start, ids = neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid)
-    w = 1
+def insert_rows(normals, offsets, L, start, rows):
+    """normals (n, K, d) and offsets (n, K) with agent i's rows rows[start[i]:start[i + 1]]
+    ((normal, offset) each) in k new columns after the first L, k the most any agent has
+    (padding, N = 0 and b = -1, after an agent's own). Returns (normals, offsets, k)."""
+    n, K, d = normals.shape
+    k = 0
     for i in range(n):
-        w = max(w, start[i + 1] - start[i])
-    lp = np.empty((w, 2))
-    ld = np.empty((w, 2))
-    need = 0
+        k = max(k, start[i + 1] - start[i])
+    N = np.empty((n, K + k, d))
+    b = np.empty((n, K + k))
     for i in range(n):
-        c = start[i + 1] - start[i]
-        cnt = 0
-        if c > 0:
-            cnt = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
-                                       unit_dir, convex, nxt, prev, ids[start[i] : start[i + 1]],
-                                       c, lp, ld)  # fmt: skip
-        need = max(need, cnt)
-        w = min(cnt, K)
-        for k in range(w):
-            nx = -ld[k, 1]
-            ny = ld[k, 0]
-            out_N[i, k, 0] = nx
-            out_N[i, k, 1] = ny
-            out_b[i, k] = nx * lp[k, 0] + ny * lp[k, 1]
-        for k in range(w, K):
-            out_N[i, k, 0] = 0.0
-            out_N[i, k, 1] = 0.0
-            out_b[i, k] = -1.0
-        out_count[i] = cnt
-    return need
+        for j in range(L):
+            for a in range(d):
+                N[i, j, a] = normals[i, j, a]
+            b[i, j] = offsets[i, j]
+        r = start[i]
+        for j in range(L, L + k):
+            if r < start[i + 1]:
+                for a in range(d):
+                    N[i, j, a] = rows[r, a]
+                b[i, j] = rows[r, d]
+                r += 1
+            else:
+                for a in range(d):
+                    N[i, j, a] = 0.0
+                b[i, j] = -1.0
+        for j in range(L, K):
+            for a in range(d):
+                N[i, j + k, a] = normals[i, j, a]
+            b[i, j + k] = offsets[i, j]
+    return N, b, k
 
 
 # ------------------------------------------------------------------------------ 3D

@@ -418,8 +418,8 @@ class ObstacleSet2D:
             ok = ok[np.isfinite(ok) & (ok > 0.0)]
             r = float(ok.max()) if ok.size else math.nan
         if not (math.isfinite(r) and r > 0.0):
-            return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64),
-                    np.zeros(0, dtype=np.int64), np.zeros((0, 4)), np.zeros(0, dtype=np.int64))  # fmt: skip
+            return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int32),
+                    np.zeros(0, dtype=np.int32), np.zeros((0, 4)), np.zeros(0, dtype=np.uint8))  # fmt: skip
         assert self._extent is not None
         lo, hi = self._extent
         h = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
@@ -439,28 +439,30 @@ class ObstacleSet2D:
             self._grids[h] = got
         return got
 
-    def rows(
+    def row_lists(
         self, P: Array, V: Array, radius: Array, max_speed: Array, tau: float
-    ) -> tuple[Array, Array]:
-        """RVO2's obstacle rows of every agent: (normals (n, K, 2), offsets (n, K))."""
-        n = P.shape[0]
+    ) -> tuple[IntArray, Array]:
+        """RVO2's obstacle rows of every agent: agent i's are rows[start[i]:start[i + 1]],
+        (normal x, normal y, offset) each. Returns (start, rows)."""
         radius = np.ascontiguousarray(radius, dtype=float)
         max_speed = np.ascontiguousarray(max_speed, dtype=float)
         tree, grid = self.kernel_args(tau * max_speed + radius)
-        K = 8
-        while True:
-            N = np.empty((n, K, 2))
-            b = np.empty((n, K))
-            cnt = np.empty(n, dtype=np.int64)
-            need = OK.polygon_rows(
-                np.ascontiguousarray(P), np.ascontiguousarray(V), radius, max_speed, float(tau),
-                self.point, self.unit_dir, self.convex, self.next, self.prev, tree, grid, N, b,
-                cnt,
-            )  # fmt: skip
-            if need <= K:
-                k = max(int(need), 0)
-                return N[:, :k], b[:, :k]
-            K = int(need)
+        start, rows = OK.polygon_lines(
+            np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(V, dtype=float), radius,
+            max_speed, float(tau), self.point, self.unit_dir, self.convex, self.next, self.prev,
+            tree, grid,
+        )  # fmt: skip
+        return start, rows
+
+    def rows(
+        self, P: Array, V: Array, radius: Array, max_speed: Array, tau: float
+    ) -> tuple[Array, Array]:
+        """RVO2's obstacle rows of every agent: (normals (n, K, 2), offsets (n, K)), K the
+        most any agent has (padding: N = 0, b = -1)."""
+        n = P.shape[0]
+        start, rows = self.row_lists(P, V, radius, max_speed, tau)
+        N, b, _k = OK.insert_rows(np.zeros((n, 0, 2)), np.zeros((n, 0)), 0, start, rows)
+        return N, b
 
     def neighbors(
         self, P: Array, radius: Array, max_speed: Array, tau: float, grid: bool = True
@@ -678,10 +680,12 @@ class Scene:
     def empty(self) -> bool:
         return self.set2d is None and self.set3d is None
 
-    def rows(
+    def row_lists(
         self, P: Array, V: Array, radius: Array, max_speed: Array, opts: Options,
         padded: Array | None = None,
-    ) -> tuple[Array, Array]:  # fmt: skip
+    ) -> tuple[IntArray, Array]:  # fmt: skip
+        """The shapes' rows of every agent: agent i's are rows[start[i]:start[i + 1]],
+        (normal, offset) each. Returns (start, rows)."""
         n, d = P.shape
         # The margin of an agent and a static shape: options.safety_margin exactly, else
         # the pair rule of solver/_geom_kernels.py with the shape at rest (``padded``: the
@@ -690,10 +694,24 @@ class Scene:
             np.asarray(radius, dtype=float) + shape_margin(opts, max_speed, radius, d)
         )  # fmt: skip
         if self.set2d is not None:
-            return self.set2d.rows(P, V, R, max_speed, opts.obstacle_tau)
+            return self.set2d.row_lists(P, V, R, max_speed, opts.obstacle_tau)
         if self.set3d is not None:
-            return self.set3d.rows(P, R, max_speed, opts.obstacle_tau, opts.time_step, 0.0)
-        return np.zeros((n, 0, d)), np.zeros((n, 0))
+            N, b = self.set3d.rows(P, R, max_speed, opts.obstacle_tau, opts.time_step, 0.0)
+            k = N.shape[1]
+            rows = np.concatenate([N, b[:, :, None]], axis=2).reshape(n * k, d + 1)
+            return np.arange(n + 1, dtype=np.int64) * k, rows
+        return np.zeros(n + 1, dtype=np.int64), np.zeros((0, d + 1))
+
+    def rows(
+        self, P: Array, V: Array, radius: Array, max_speed: Array, opts: Options,
+        padded: Array | None = None,
+    ) -> tuple[Array, Array]:  # fmt: skip
+        """The shapes' rows of every agent: (normals (n, K, d), offsets (n, K)), K the most
+        any agent has (padding: N = 0, b = -1)."""
+        n, d = P.shape
+        start, rows = self.row_lists(P, V, radius, max_speed, opts, padded)
+        N, b, _k = OK.insert_rows(np.zeros((n, 0, d)), np.zeros((n, 0)), 0, start, rows)
+        return N, b
 
 
 def shape_margin(opts: Options, max_speed: Array, radius: Array, dim: int) -> Array:
@@ -729,16 +747,16 @@ def add_scene_rows(batch: Any, P: Array, V: Array, radius: Array, max_speed: Arr
     padded = np.ravel(np.asarray(radius, dtype=float)) + shape_margin(
         opts, max_speed, radius, scene.dim
     )
-    N, b = scene.rows(P, V, radius, max_speed, opts, padded)
-    k = N.shape[1]
+    start, rows = scene.row_lists(P, V, radius, max_speed, opts, padded)
     # The safe horizon checks every answer against the shapes (solver/select.py).
     checked = {"scene": scene, "scene_pos": np.asarray(P, dtype=float).reshape(-1, scene.dim),
                "scene_radius": padded}  # fmt: skip
-    if k == 0:
+    if rows.shape[0] == 0:
         return replace(batch, **checked)
     L = int(batch.n_limits[0])
-    normals = np.concatenate([batch.normals[:, :L], N, batch.normals[:, L:]], axis=1)
-    offsets = np.concatenate([batch.offsets[:, :L], b, batch.offsets[:, L:]], axis=1)
+    # Written into their columns of new arrays in one compiled pass (no padded block, no
+    # concatenation).
+    normals, offsets, k = OK.insert_rows(batch.normals, batch.offsets, L, start, rows)
     return replace(
         batch,
         **checked,
