@@ -629,11 +629,11 @@ def insert_rows(normals, offsets, L, start, rows):
         k = max(k, start[i + 1] - start[i])
     N = np.empty((n, K + k, d))
     b = np.empty((n, K + k))
+    N[:, :L] = normals[:, :L]
+    b[:, :L] = offsets[:, :L]
+    N[:, L + k :] = normals[:, L:]
+    b[:, L + k :] = offsets[:, L:]
     for i in range(n):
-        for j in range(L):
-            for a in range(d):
-                N[i, j, a] = normals[i, j, a]
-            b[i, j] = offsets[i, j]
         r = start[i]
         for j in range(L, L + k):
             if r < start[i + 1]:
@@ -645,10 +645,6 @@ def insert_rows(normals, offsets, L, start, rows):
                 for a in range(d):
                     N[i, j, a] = 0.0
                 b[i, j] = -1.0
-        for j in range(L, K):
-            for a in range(d):
-                N[i, j + k, a] = normals[i, j, a]
-            b[i, j + k] = offsets[i, j]
     return N, b, k
 
 
@@ -1000,15 +996,20 @@ def classify_edges(obs, split, point, nxt, out_side, out_t):
 
 @njit
 def rows_missed(N, b, v, start, stop, tol, out):
-    """out[i]: whether velocity v[i] misses one of agent i's rows start..stop-1
-    (N[i, j] . v[i] < b[i, j] - tol; padding rows, N = 0 and b = -1, never miss)."""
+    """out[i]: whether velocity v[i] (0 when not finite) misses one of agent i's rows
+    start..stop-1 (N[i, j] . v[i] < b[i, j] - tol; padding rows, N = 0 and b = -1, never
+    miss)."""
     n, _, d = N.shape
     for i in range(n):
+        finite = True
+        for a in range(d):
+            finite = finite and math.isfinite(v[i, a])
         miss = False
         for j in range(start, stop):
             s = 0.0
-            for a in range(d):
-                s += N[i, j, a] * v[i, a]
+            if finite:
+                for a in range(d):
+                    s += N[i, j, a] * v[i, a]
             if s < b[i, j] - tol:
                 miss = True
                 break

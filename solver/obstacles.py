@@ -723,8 +723,9 @@ def shape_margin(opts: Options, max_speed: Array, radius: Array, dim: int) -> Ar
     if opts.safety_margin is not None:
         return np.full(r.shape, float(opts.safety_margin))
     out = np.empty(r.shape)
-    shape_margins(math.nan, np.broadcast_to(s, r.shape).copy(), r, float(opts.time_step), dim,
-                  out)  # fmt: skip
+    if s.shape != r.shape:
+        s = np.broadcast_to(s, r.shape).copy()
+    shape_margins(math.nan, s, r, float(opts.time_step), dim, out)
     return out
 
 

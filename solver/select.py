@@ -157,9 +157,6 @@ def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
     contact of each answer's straight motion with them; an ``optimal``/``grid`` answer
     that touches one before the obstacle horizon is only ``relaxed``."""
     assert batch.scene_pos is not None and batch.scene_radius is not None
-    ok = np.all(np.isfinite(out.v), axis=1)
-    v = np.where(ok[:, None], out.v, 0.0)
-    rows = np.arange(batch.n)
     if options.time_horizon <= options.obstacle_tau:
         # An answer that meets its shapes' rows is clear of them for the obstacle horizon
         # (each row excludes its edge's or face's whole truncated VO; shapes without rows
@@ -167,11 +164,15 @@ def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
         a, b = batch.scene_rows
         miss = np.zeros(batch.n, dtype=np.bool_)
         if b > a:
-            OK.rows_missed(batch.normals, batch.offsets, v, a, b, 1e-9, miss)
-        rows = rows[miss]
+            OK.rows_missed(batch.normals, batch.offsets, out.v, a, b, 1e-9, miss)
+        rows = np.flatnonzero(miss)
         if rows.size == 0:
             return
-    t = batch.scene.contact_times(batch.scene_pos[rows], v[rows], batch.scene_radius[rows],
+    else:
+        rows = np.arange(batch.n)
+    v = out.v[rows]
+    v[~np.all(np.isfinite(v), axis=1)] = 0.0
+    t = batch.scene.contact_times(batch.scene_pos[rows], v, batch.scene_radius[rows],
                                   options.time_horizon)  # fmt: skip
     out.horizon[rows] = np.minimum(out.horizon[rows], t)
     short = rows[t < options.obstacle_tau * (1.0 - 1e-3)]
