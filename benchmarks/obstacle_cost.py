@@ -2,7 +2,8 @@
 
 A 2D swarm (1,000 agents in a 400 m x 400 m square, random velocities and preferred
 velocities) among E/4 small squares (E polygon edges); the same selection
-(:func:`solver.select.select_velocities`) is timed with and without the squares.
+(:func:`solver.select.select_velocities`) is timed with and without the squares, and the
+difference (what the obstacles add per agent) reported with the ratio.
 
 Run: ``PYTHONPATH=. python benchmarks/obstacle_cost.py [--edges 1000 10000] [--repeats R]``;
 writes benchmarks/results/obstacle_cost.json and .md.
@@ -39,17 +40,20 @@ def scene(edges: int, n: int, seed: int = 0):
     return squares, P, rng.normal(0, 1, (n, 2)), rng.normal(0, 1.5, (n, 2))
 
 
-def time_step(P, V, VP, shapes, repeats: int) -> float:
+def time_steps(P, V, VP, shapes, repeats: int) -> tuple[float, float]:
+    """Median time [us per agent] of the step without and with ``shapes``, the two timed
+    alternately (a shared machine's load then weighs on both alike)."""
     n = len(P)
     opts = Options(time_horizon=5.0, time_step=0.25, neighbor_distance=15.0, max_neighbors=10)
     R, S = np.full(n, 0.5), np.full(n, 2.0)
-    select_velocities(P, V, VP, R, S, options=opts, shapes=shapes)  # compiled code loaded
-    best = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        select_velocities(P, V, VP, R, S, options=opts, shapes=shapes)
-        best.append(time.perf_counter() - t0)
-    return float(np.median(best)) * 1e6 / n
+    runs: tuple[list[float], list[float]] = ([], [])
+    for k in range(repeats + 1):
+        for sc, out in ((None, runs[0]), (shapes, runs[1])):
+            t0 = time.perf_counter()
+            select_velocities(P, V, VP, R, S, options=opts, shapes=sc)
+            if k:  # the first: compiled code loaded
+                out.append(time.perf_counter() - t0)
+    return float(np.median(runs[0])) * 1e6 / n, float(np.median(runs[1])) * 1e6 / n
 
 
 def main() -> None:
@@ -62,19 +66,22 @@ def main() -> None:
     for e in a.edges:
         squares, P, V, VP = scene(e, a.agents)
         sc = Scene(squares, 2)
-        without = time_step(P, V, VP, None, a.repeats)
-        with_ = time_step(P, V, VP, sc, a.repeats)
+        without, with_ = time_steps(P, V, VP, sc, a.repeats)
         rows.append({"edges": e, "agents": a.agents, "us_per_agent_without": without,
-                     "us_per_agent_with": with_, "ratio": with_ / without})  # fmt: skip
+                     "us_per_agent_with": with_, "us_per_agent_added": with_ - without,
+                     "ratio": with_ / without})  # fmt: skip
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "obstacle_cost.json").write_text(json.dumps(rows, indent=1) + "\n")
-    lines = ["# Swarm step cost with polygon obstacles (shared 2-core machine, median of "
-             f"{a.repeats})", "", "`PYTHONPATH=. python benchmarks/obstacle_cost.py`", "",
-             "| edges | agents | us/agent without | us/agent with | ratio |", "|---|---|---|---|---|"]  # fmt: skip
+    lines = ["# Swarm step cost with polygon obstacles (2-core AMD EPYC, shared with other "
+             f"work while measured; median of {a.repeats}, with and without timed alternately)",
+             "", "`PYTHONPATH=. python benchmarks/obstacle_cost.py`", "",
+             "| edges | agents | us/agent without | us/agent with | us/agent added | ratio |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         lines.append(f"| {r['edges']} | {r['agents']} | {r['us_per_agent_without']:.2f} | "
-                     f"{r['us_per_agent_with']:.2f} | {r['ratio']:.2f} |")  # fmt: skip
+                     f"{r['us_per_agent_with']:.2f} | {r['us_per_agent_added']:.2f} | "
+                     f"{r['ratio']:.2f} |")  # fmt: skip
     (out / "obstacle_cost.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -401,16 +401,22 @@ class ObstacleSet2D:
             work.append((lefts, me, 1))
         return root
 
+    #: Fewest agents a query takes the grid for (built once per scene and cell size; a few
+    #: agents, e.g. one request's, walk the tree instead).
+    GRID_MIN_AGENTS = 16
+
     def kernel_args(self, reach: Array, grid: bool = True) -> tuple[Any, Any]:
-        """The tree and the grid, as :func:`solver._obstacle_kernels.polygon_rows` takes them,
-        for agents whose ranges are ``reach`` [m]; ``grid=False``: RVO2's tree traversal only
-        (the reference the grid query is tested against)."""
+        """The tree and the grid, as :func:`solver._obstacle_kernels.neighbor_lists` takes
+        them, for agents whose ranges are ``reach`` [m]; ``grid=False`` (or fewer than
+        :attr:`GRID_MIN_AGENTS` agents): RVO2's tree traversal only (also the reference the
+        grid query is tested against)."""
         tree = (self.node_obs, self.node_left, self.node_right, self.root, *self._links)
-        return tree, self._grid(reach if grid else None)
+        use = grid and np.size(reach) >= self.GRID_MIN_AGENTS
+        return tree, self._grid(reach if use else None)
 
     def _grid(self, reach: Array | None) -> tuple[Any, ...]:
         # Cells about as wide as the largest range (a power of two, so that calls with
-        # nearly the same ranges share one grid), at most ~4 per edge plus 65,536.
+        # nearly the same ranges share one grid), at most ~4 per edge plus 4,096.
         m = self.num_vertices
         r = float(np.max(reach)) if reach is not None and m and np.size(reach) else math.nan
         if not (math.isfinite(r) and r > 0.0) and reach is not None and m:
@@ -423,7 +429,7 @@ class ObstacleSet2D:
         assert self._extent is not None
         lo, hi = self._extent
         h = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
-        cap = 4 * m + 65_536
+        cap = 4 * m + 4_096
         while True:
             nx, ny = int((hi[0] - lo[0]) / h) + 3, int((hi[1] - lo[1]) / h) + 3
             if nx * ny <= cap:

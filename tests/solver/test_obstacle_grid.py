@@ -94,11 +94,13 @@ def test_grid_query_far_from_the_origin_and_with_odd_inputs() -> None:
     n = len(P)
     assert _same(obs, P, np.full(n, 0.5), np.full(n, 2.0), 5.0) > 0
     # Non-finite positions or ranges go through the tree traversal: same answers.
-    P2 = P[:6].copy()
+    assert n >= ObstacleSet2D.GRID_MIN_AGENTS
+    P2 = P.copy()
     P2[0, 0] = np.nan
     P2[1, 1] = np.inf
-    speed = np.array([2.0, 2.0, np.inf, np.nan, 0.0, 2.0])
-    _same(obs, P2, np.full(6, 0.5), speed, 5.0)
+    speed = np.full(n, 2.0)
+    speed[2:5] = (np.inf, np.nan, 0.0)
+    _same(obs, P2, np.full(n, 0.5), speed, 5.0)
     # No obstacles at all.
     empty = ObstacleSet2D()
     empty.process()
