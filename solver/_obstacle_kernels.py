@@ -325,6 +325,12 @@ def _before(X, Y, px, py, point, nxt, node_obs, node_left, node_parent, node_dep
 
 
 @njit
+def _cell(v, n):
+    """floor(v) clamped to [-1, n] before the conversion (no integer overflow)."""
+    return int(math.floor(min(max(v, -1.0), n + 0.0)))
+
+
+@njit
 def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
     """RVO2's obstacle neighbours of every agent (the edges :func:`_query_tree` returns, in
     its order): vertex ids ``ids[start[i]:start[i + 1]]`` of agent i, nearest first. Range
@@ -371,17 +377,15 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
                                 root, stack_node, stack_phase, nb, nb_dist)  # fmt: skip
         else:
             r = math.sqrt(range_sq) * (1.0 + 1e-9) + grid_f[3]
-            fx = math.floor((px - x0) / h)
-            fy = math.floor((py - y0) / h)
+            fx = _cell((px - x0) / h, NX)
+            fy = _cell((py - y0) / h, NY)
             # The cells in reach (none when no edge is filed within ring[cell] cells of the
             # agent's: then none is in range).
-            ix0 = int(min(max(math.floor((px - r - x0) / h), 0.0), NX))
-            ix1 = int(max(min(math.floor((px + r - x0) / h), NX - 1.0), -1.0))
-            if 0.0 <= fx < NX and 0.0 <= fy < NY and (ring[int(fx) * NY + int(fy)] - 2) * h > r:
-                ix1 = -1
-            iy0 = int(min(max(math.floor((py - r - y0) / h), 0.0), NY))
-            iy1 = int(max(min(math.floor((py + r - y0) / h), NY - 1.0), -1.0))
-            if iy1 < iy0:
+            ix0 = max(_cell((px - r - x0) / h, NX), 0)
+            ix1 = min(_cell((px + r - x0) / h, NX), NX - 1)
+            iy0 = max(_cell((py - r - y0) / h, NY), 0)
+            iy1 = min(_cell((py + r - y0) / h, NY), NY - 1)
+            if iy1 < iy0 or (0 <= fx < NX and 0 <= fy < NY and (ring[fx * NY + fy] - 2) * h > r):
                 ix1 = -1
             pre = range_sq * (1.0 + 1e-9) + grid_f[3] * grid_f[3]
             for ix in range(ix0, ix1 + 1):
