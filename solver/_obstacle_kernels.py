@@ -348,13 +348,12 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
     more than most agents' whole query).
     """
     node_obs, node_left, node_right, root, node_parent, node_depth, node_of, slack = tree
-    grid_f, grid_i, cell_start, ent_id, ent_pt, ring = grid
+    grid_f, grid_i, cell_start, ent_id, ent_pt, ring, ent_code = grid
     n = P.shape[0]
     m = point.shape[0]
     T = max(node_obs.shape[0], 1)
     stack_node = np.empty(2 * T + 2, dtype=np.int64)
     stack_phase = np.empty(2 * T + 2, dtype=np.int64)
-    stamp = np.full(max(m, 1), -1, dtype=np.int64)  # != i: edge not yet taken for agent i
     nb = np.empty(max(m, 1), dtype=np.int64)
     nb_dist = np.empty(max(m, 1))
     first = np.zeros(n, dtype=np.int64)
@@ -401,8 +400,14 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
                     # facing, and line and bounding box in range.
                     gx = max(min(ax, bx) - px, px - max(ax, bx), 0.0)
                     gy = max(min(ay, by) - py, py - max(ay, by), 0.0)
+                    # The first cell of the block that holds the edge takes it.
+                    code = ent_code[k]
+                    once = (((code & 2) != 0) | (ix == ix0)) & (
+                        ((code & 1) != 0) | (code >> 2 == iy0)
+                    )
                     if not (
-                        (lo < 0.0)
+                        once
+                        & (lo < 0.0)
                         & (lo * lo < pre * (ex * ex + ey * ey))
                         & (gx * gx + gy * gy < pre)
                     ):
@@ -414,9 +419,8 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
                     if not (d < range_sq):
                         continue
                     e = ent_id[k]
-                    if stamp[e] == tag or count >= nb.shape[0]:
+                    if count >= nb.shape[0]:
                         continue
-                    stamp[e] = tag
                     X = node_of[e]
                     sure = (math.sqrt(d) + slack[X]) ** 2 < range_sq * (1.0 - 1e-9)
                     if not sure and not _reached(X, px, py, range_sq, point, nxt, node_obs,
@@ -515,11 +519,10 @@ def tree_slack(point, nxt, node_obs, node_left, node_parent, tol, out):
 
 
 @njit
-def _file_edges(point, nxt, x0, y0, h, NX, NY, counts, ent_id, ent_pt):
+def _file_edges(point, nxt, x0, y0, h, NX, NY, counts, ent_id, ent_pt, ent_code):
     """build_grid's two passes: count the edges of each cell in counts[c + 1] (ent_id
     empty), or file them at counts[c], counts[c] + 1, ... (then counts[c] ends where the
     cell's list ends)."""
-    lim = (0.7072 * h) ** 2
     fill = ent_id.shape[0] > 0
     for e in range(point.shape[0]):
         f = nxt[e]
@@ -527,16 +530,12 @@ def _file_edges(point, nxt, x0, y0, h, NX, NY, counts, ent_id, ent_pt):
         ay = point[e, 1]
         bx = point[f, 0]
         by = point[f, 1]
-        jx0 = max(int(math.floor((min(ax, bx) - x0) / h)) - 1, 0)
-        jx1 = min(int(math.floor((max(ax, bx) - x0) / h)) + 1, NX - 1)
-        jy0 = max(int(math.floor((min(ay, by) - y0) / h)) - 1, 0)
-        jy1 = min(int(math.floor((max(ay, by) - y0) / h)) + 1, NY - 1)
+        jx0 = min(max(_cell((min(ax, bx) - x0) / h, NX), 0), NX - 1)
+        jx1 = min(max(_cell((max(ax, bx) - x0) / h, NX), 0), NX - 1)
+        jy0 = min(max(_cell((min(ay, by) - y0) / h, NY), 0), NY - 1)
+        jy1 = min(max(_cell((max(ay, by) - y0) / h, NY), 0), NY - 1)
         for ix in range(jx0, jx1 + 1):
-            cx = x0 + (ix + 0.5) * h
             for iy in range(jy0, jy1 + 1):
-                cy = y0 + (iy + 0.5) * h
-                if dist_sq_point_segment(ax, ay, bx, by, cx, cy) > lim:
-                    continue
                 c = ix * NY + iy
                 if not fill:
                     counts[c + 1] += 1
@@ -548,27 +547,32 @@ def _file_edges(point, nxt, x0, y0, h, NX, NY, counts, ent_id, ent_pt):
                 ent_pt[k, 1] = ay
                 ent_pt[k, 2] = bx
                 ent_pt[k, 3] = by
+                # The entry's row, and whether it is in the first column / row of the edge.
+                ent_code[k] = 4 * iy + (2 if ix == jx0 else 0) + (1 if iy == jy0 else 0)
 
 
 @njit
 def build_grid(point, nxt, x0, y0, h, NX, NY):
     """A uniform grid of cells h [m] wide from (x0, y0), NX by NY: for each cell (row-major,
-    cell ix * NY + iy) the edges crossing it (an edge is filed in every cell whose centre is
-    within h / sqrt(2) of it, with a margin). Returns (cell_start, ent_id, ent_pt, ring): the
-    edges of cell c are ent_id[cell_start[c]:cell_start[c + 1]], ent_pt their end points,
-    and ring, per cell, how many cells away the nearest cell with an edge is."""
+    cell ix * NY + iy) the edges whose bounding box reaches it. Returns (cell_start, ent_id,
+    ent_pt, ring, ent_code): the edges of cell c are ent_id[cell_start[c]:cell_start[c +
+    1]], ent_pt their end points, ent_code 4 * the cell's row + 2 (the edge's first column)
+    + 1 (its first row), so that a query over a block of cells takes each edge once, in
+    the first cell of the block it is filed in; ring, per cell, how many cells away the
+    nearest cell with an edge is."""
     cells = NX * NY
     start = np.zeros(cells + 1, dtype=np.int64)
     _file_edges(point, nxt, x0, y0, h, NX, NY, start, np.empty(0, dtype=np.int64),
-                np.empty((0, 4)))  # fmt: skip
+                np.empty((0, 4)), np.empty(0, dtype=np.int64))  # fmt: skip
     for c in range(cells):
         start[c + 1] += start[c]
     total = start[cells]
     ent_id = np.empty(total, dtype=np.int64)
     ent_pt = np.empty((total, 4))
+    ent_code = np.empty(total, dtype=np.int64)
     cursor = start.copy()
     if total > 0:
-        _file_edges(point, nxt, x0, y0, h, NX, NY, cursor, ent_id, ent_pt)
+        _file_edges(point, nxt, x0, y0, h, NX, NY, cursor, ent_id, ent_pt, ent_code)
     # ring[c]: the Chebyshev distance (in cells) from c to the nearest cell with an edge
     # (two chamfer sweeps, exact for that metric).
     big = NX + NY + 2
@@ -587,7 +591,7 @@ def build_grid(point, nxt, x0, y0, h, NX, NY):
             for jx, jy in ((ix + 1, iy + 1), (ix + 1, iy), (ix + 1, iy - 1), (ix, iy + 1)):
                 if 0 <= jx < NX and 0 <= jy < NY:
                     ring[c] = min(ring[c], ring[jx * NY + jy] + 1)
-    return start, ent_id, ent_pt, ring
+    return start, ent_id, ent_pt, ring, ent_code
 
 
 @njit

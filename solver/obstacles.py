@@ -424,8 +424,9 @@ class ObstacleSet2D:
             ok = ok[np.isfinite(ok) & (ok > 0.0)]
             r = float(ok.max()) if ok.size else math.nan
         if not (math.isfinite(r) and r > 0.0):
-            return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int32),
-                    np.zeros(0, dtype=np.int32), np.zeros((0, 4)), np.zeros(0, dtype=np.uint8))  # fmt: skip
+            z = np.zeros(0, dtype=np.int64)
+            return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64), z,
+                    np.zeros((0, 4)), z, z)  # fmt: skip
         assert self._extent is not None
         lo, hi = self._extent
         h = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
