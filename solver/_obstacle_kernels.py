@@ -356,6 +356,7 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
     stack_phase = np.empty(2 * T + 2, dtype=np.int64)
     nb = np.empty(max(m, 1), dtype=np.int64)
     nb_dist = np.empty(max(m, 1))
+    cand = np.empty(max(ent_id.shape[0], 1), dtype=np.int64)
     first = np.zeros(n, dtype=np.int64)
     size = np.zeros(n, dtype=np.int64)
     ids = np.empty(max(4 * n, 16), dtype=np.int64)
@@ -387,6 +388,7 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
             if iy1 < iy0 or (0 <= fx < NX and 0 <= fy < NY and (ring[fx * NY + fy] - 2) * h > r):
                 ix1 = -1
             pre = range_sq * (1.0 + 1e-9) + grid_f[3] * grid_f[3]
+            nc = 0
             for ix in range(ix0, ix1 + 1):
                 for k in range(cell_start[ix * NY + iy0], cell_start[ix * NY + iy1 + 1]):
                     ax = ent_pt[k, 0]
@@ -405,52 +407,63 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
                     once = (((code & 2) != 0) | (ix == ix0)) & (
                         ((code & 1) != 0) | (code >> 2 == iy0)
                     )
-                    if not (
+                    # Kept without a branch (which would mispredict about every other
+                    # entry): the candidates are tested in a second loop.
+                    cand[nc] = k
+                    nc += (
                         once
                         & (lo < 0.0)
                         & (lo * lo < pre * (ex * ex + ey * ey))
                         & (gx * gx + gy * gy < pre)
-                    ):
-                        continue
-                    # The tests of _query_tree, as it makes them.
-                    if not (lo * lo / (ex * ex + ey * ey) < range_sq):
-                        continue
-                    d = dist_sq_point_segment(ax, ay, bx, by, px, py)
-                    if not (d < range_sq):
-                        continue
-                    e = ent_id[k]
-                    if count >= nb.shape[0]:
-                        continue
-                    X = node_of[e]
-                    sure = (math.sqrt(d) + slack[X]) ** 2 < range_sq * (1.0 - 1e-9)
-                    if not sure and not _reached(X, px, py, range_sq, point, nxt, node_obs,
-                                                 node_left, node_parent):  # fmt: skip
-                        continue
-                    i = count
-                    count += 1
-                    while i > 0 and (
-                        d < nb_dist[i - 1]
-                        or (
-                            d == nb_dist[i - 1]
-                            and _before(
-                                X,
-                                node_of[nb[i - 1]],
-                                px,
-                                py,
-                                point,
-                                nxt,
-                                node_obs,
-                                node_left,
-                                node_parent,
-                                node_depth,
-                            )  # fmt: skip
-                        )
-                    ):
-                        nb[i] = nb[i - 1]
-                        nb_dist[i] = nb_dist[i - 1]
-                        i -= 1
-                    nb[i] = e
-                    nb_dist[i] = d
+                    )
+            for c in range(nc):
+                k = cand[c]
+                ax = ent_pt[k, 0]
+                ay = ent_pt[k, 1]
+                bx = ent_pt[k, 2]
+                by = ent_pt[k, 3]
+                lo = left_of(ax, ay, bx, by, px, py)
+                ex = bx - ax
+                ey = by - ay
+                # The tests of _query_tree, as it makes them.
+                if not (lo * lo / (ex * ex + ey * ey) < range_sq):
+                    continue
+                d = dist_sq_point_segment(ax, ay, bx, by, px, py)
+                if not (d < range_sq):
+                    continue
+                e = ent_id[k]
+                if count >= nb.shape[0]:
+                    continue
+                X = node_of[e]
+                sure = (math.sqrt(d) + slack[X]) ** 2 < range_sq * (1.0 - 1e-9)
+                if not sure and not _reached(X, px, py, range_sq, point, nxt, node_obs,
+                                             node_left, node_parent):  # fmt: skip
+                    continue
+                i = count
+                count += 1
+                while i > 0 and (
+                    d < nb_dist[i - 1]
+                    or (
+                        d == nb_dist[i - 1]
+                        and _before(
+                            X,
+                            node_of[nb[i - 1]],
+                            px,
+                            py,
+                            point,
+                            nxt,
+                            node_obs,
+                            node_left,
+                            node_parent,
+                            node_depth,
+                        )  # fmt: skip
+                    )
+                ):
+                    nb[i] = nb[i - 1]
+                    nb_dist[i] = nb_dist[i - 1]
+                    i -= 1
+                nb[i] = e
+                nb_dist[i] = d
         if used + count > ids.shape[0]:
             grown = np.empty(2 * (used + count), dtype=np.int64)
             grown[:used] = ids[:used]
