@@ -339,13 +339,13 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
 
     Through the cells of a uniform grid (:func:`build_grid`) around each agent instead of
     a tree traversal, when there is a grid and the query is finite. Every edge within
-    range lies in a cell of the box around the range circle. An edge counts when RVO2's traversal
-    would take it: its own node's tests, as :func:`_query_tree` makes them, and the
-    traversal reaching its node -- sure when the edge is nearer than the range by more
-    than ``slack`` (how far the edge reaches across the lines of the ancestors whose far
-    side holds it), else checked along its ancestors. Equal distances keep RVO2's
-    traversal order. One loop, no call per agent (a call with this many arrays costs
-    more than most agents' whole query).
+    range is filed in a cell of the block around the range circle. An edge counts when
+    RVO2's traversal would take it: its own node's tests, as :func:`_query_tree` makes
+    them, and the traversal reaching its node -- sure when the edge is nearer than the
+    range by more than ``slack`` (how far the edge reaches across the lines of the
+    ancestors whose far side holds it), else checked along its ancestors. Equal distances
+    keep RVO2's traversal order. One loop, no call per agent (a call with this many
+    arrays costs more than most agents' whole query).
     """
     node_obs, node_left, node_right, root, node_parent, node_depth, node_of, slack = tree
     grid_f, grid_i, cell_start, ent_id, ent_pt, ring, ent_code = grid
@@ -357,8 +357,7 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
     nb = np.empty(max(m, 1), dtype=np.int64)
     nb_dist = np.empty(max(m, 1))
     cand = np.empty(max(ent_id.shape[0], 1), dtype=np.int64)
-    first = np.zeros(n, dtype=np.int64)
-    size = np.zeros(n, dtype=np.int64)
+    start = np.zeros(n + 1, dtype=np.int64)
     ids = np.empty(max(4 * n, 16), dtype=np.int64)
     used = 0
     x0 = grid_f[0]
@@ -366,10 +365,10 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
     h = grid_f[2]
     NX = grid_i[0]
     NY = grid_i[1]
-    for tag in range(n):
-        px = P[tag, 0]
-        py = P[tag, 1]
-        rng = tau * max_speed[tag] + radius[tag]
+    for agent in range(n):
+        px = P[agent, 0]
+        py = P[agent, 1]
+        rng = tau * max_speed[agent] + radius[agent]
         range_sq = rng * rng
         count = 0
         if not (NX > 0 and math.isfinite(px) and math.isfinite(py) and math.isfinite(range_sq)):
@@ -468,18 +467,10 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
             grown = np.empty(2 * (used + count), dtype=np.int64)
             grown[:used] = ids[:used]
             ids = grown
-        first[tag] = used
-        size[tag] = count
         ids[used : used + count] = nb[:count]
         used += count
-    # In agent order.
-    start = np.zeros(n + 1, dtype=np.int64)
-    for i in range(n):
-        start[i + 1] = start[i] + size[i]
-    out = np.empty(start[n], dtype=np.int64)
-    for i in range(n):
-        out[start[i] : start[i + 1]] = ids[first[i] : first[i] + size[i]]
-    return start, out
+        start[agent + 1] = used
+    return start, ids[:used]
 
 
 @njit
