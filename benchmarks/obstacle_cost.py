@@ -40,27 +40,35 @@ def scene(edges: int, n: int, seed: int = 0):
     return squares, P, rng.normal(0, 1, (n, 2)), rng.normal(0, 1.5, (n, 2))
 
 
-def time_steps(P, V, VP, shapes, repeats: int) -> tuple[float, float]:
-    """Median time [us per agent] of the step without and with ``shapes``, the two timed
-    alternately (a shared machine's load then weighs on both alike)."""
+def time_steps(P, V, VP, shapes, repeats: int, rounds: int = 5) -> tuple[float, float]:
+    """Time [us per agent] of the step without and with ``shapes``: the two timed
+    alternately (a shared machine's load then weighs on both alike), in ``rounds`` rounds
+    a moment apart; the median over the rounds of each round's median (a burst of load
+    from other work spoils a round, not the figure)."""
     n = len(P)
     opts = Options(time_horizon=5.0, time_step=0.25, neighbor_distance=15.0, max_neighbors=10)
     R, S = np.full(n, 0.5), np.full(n, 2.0)
-    runs: tuple[list[float], list[float]] = ([], [])
-    for k in range(repeats + 1):
-        for sc, out in ((None, runs[0]), (shapes, runs[1])):
-            t0 = time.perf_counter()
-            select_velocities(P, V, VP, R, S, options=opts, shapes=sc)
-            if k:  # the first: compiled code loaded
+    for sc in (None, shapes):  # compiled code loaded
+        select_velocities(P, V, VP, R, S, options=opts, shapes=sc)
+    medians: tuple[list[float], list[float]] = ([], [])
+    for _ in range(rounds):
+        runs: tuple[list[float], list[float]] = ([], [])
+        for _ in range(max(repeats // rounds, 1)):
+            for sc, out in ((None, runs[0]), (shapes, runs[1])):
+                t0 = time.perf_counter()
+                select_velocities(P, V, VP, R, S, options=opts, shapes=sc)
                 out.append(time.perf_counter() - t0)
-    return float(np.median(runs[0])) * 1e6 / n, float(np.median(runs[1])) * 1e6 / n
+        for m, r in zip(medians, runs, strict=True):
+            m.append(float(np.median(r)))
+        time.sleep(0.5)
+    return float(np.median(medians[0])) * 1e6 / n, float(np.median(medians[1])) * 1e6 / n
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--edges", type=int, nargs="+", default=[1000, 10000])
     ap.add_argument("--agents", type=int, default=1000)
-    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--repeats", type=int, default=100)
     a = ap.parse_args()
     rows = []
     for e in a.edges:
@@ -74,7 +82,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / "obstacle_cost.json").write_text(json.dumps(rows, indent=1) + "\n")
     lines = ["# Swarm step cost with polygon obstacles (2-core AMD EPYC, shared with other "
-             f"work while measured; median of {a.repeats}, with and without timed alternately)",
+             f"work while measured; {a.repeats} steps each, with and without timed alternately, "
+             "median of 5 rounds' medians)",
              "", "`PYTHONPATH=. python benchmarks/obstacle_cost.py`", "",
              "| edges | agents | us/agent without | us/agent with | us/agent added | ratio |",
              "|---|---|---|---|---|---|"]  # fmt: skip
