@@ -7,7 +7,9 @@ direction of the edge to ``next[i]``, and whether it is convex; the edge of vert
 runs from ``point[i]`` to ``point[next[i]]``. The binary space partition built once by
 :func:`solver.obstacles.build_tree` (RVO2's obstacle kd-tree, with the same edge splits)
 finds the edges within range of an agent in the order RVO2 finds them, which the
-"already covered" test depends on.
+"already covered" test depends on. The swarm path asks a uniform grid of the edges
+instead (:func:`neighbor_lists`), which gives the tree traversal's answer -- the same
+edges in the same order -- without walking the tree for agents that no edge is near.
 
 3D: one half-space per polytope (or the ground) within range, through the polytope's
 point nearest the agent: a conservative linearisation of the truncated VO of the
@@ -274,62 +276,388 @@ def agent_obstacle_lines(px, py, vx, vy, radius, tau, point, unit_dir, convex, n
 
 
 @njit
-def polygon_rows(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, node_obs,
-                 node_left, node_right, root, out_N, out_b, out_count):  # fmt: skip
-    """RVO2's obstacle rows for every agent: out_N (n, K, 2), out_b (n, K), out_count (n,).
-
-    Range as RVO2's computeNeighbors: (tau * max_speed + radius)^2. Returns the largest
-    number of rows any agent needed; if it exceeds K the caller calls again with more.
-    Unused rows are padding (N = 0, b = -1).
-    """
-    n = P.shape[0]
-    K = out_N.shape[1]
-    m = point.shape[0]
-    T = max(node_obs.shape[0], 1)
-    stack_node = np.empty(2 * T + 2, dtype=np.int64)
-    stack_phase = np.empty(2 * T + 2, dtype=np.int64)
-    nb = np.empty(max(m, 1), dtype=np.int64)
-    nb_dist = np.empty(max(m, 1))
-    lp = np.empty((max(m, 1), 2))
-    ld = np.empty((max(m, 1), 2))
-    need = 0
-    for i in range(n):
-        rng = tau * max_speed[i] + radius[i]
-        c = _query_tree(P[i, 0], P[i, 1], rng * rng, point, nxt, node_obs, node_left, node_right,
-                        root, stack_node, stack_phase, nb, nb_dist)  # fmt: skip
-        cnt = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
-                                   unit_dir, convex, nxt, prev, nb, c, lp, ld)  # fmt: skip
-        need = max(need, cnt)
-        w = min(cnt, K)
-        for k in range(w):
-            nx = -ld[k, 1]
-            ny = ld[k, 0]
-            out_N[i, k, 0] = nx
-            out_N[i, k, 1] = ny
-            out_b[i, k] = nx * lp[k, 0] + ny * lp[k, 1]
-        for k in range(w, K):
-            out_N[i, k, 0] = 0.0
-            out_N[i, k, 1] = 0.0
-            out_b[i, k] = -1.0
-        out_count[i] = cnt
-    return need
+def _reached(X, px, py, range_sq, point, nxt, node_obs, node_left, node_parent):
+    """Whether RVO2's traversal from an agent at (px, py) enters node X: at every ancestor
+    whose far side holds X, the agent is in range of the ancestor's line."""
+    C = X
+    A = node_parent[X]
+    while A >= 0:
+        o1 = node_obs[A]
+        o2 = nxt[o1]
+        lo = left_of(point[o1, 0], point[o1, 1], point[o2, 0], point[o2, 1], px, py)
+        if (node_left[A] == C) != (lo >= 0.0):
+            ex = point[o2, 0] - point[o1, 0]
+            ey = point[o2, 1] - point[o1, 1]
+            if not (lo * lo / (ex * ex + ey * ey) < range_sq):
+                return False
+        C = A
+        A = node_parent[A]
+    return True
 
 
 @njit
-def obstacle_neighbor_count(P, radius, max_speed, tau, point, nxt, node_obs, node_left,
-                            node_right, root, out):  # fmt: skip
-    """Number of obstacle edges each agent takes into account (RVO2's
-    getAgentNumObstacleNeighbors); out (n,)."""
+def _before(X, Y, px, py, point, nxt, node_obs, node_left, node_parent, node_depth):
+    """Whether RVO2's traversal from an agent at (px, py) meets node X's edge before node
+    Y's (X != Y): at their lowest common ancestor, the near side comes first, then the
+    ancestor's own edge, then the far side."""
+    x = X
+    y = Y
+    cx = -1  # the child of the common ancestor on the way to X (-1: X is the ancestor)
+    cy = -1
+    while node_depth[x] > node_depth[y]:
+        cx = x
+        x = node_parent[x]
+    while node_depth[y] > node_depth[x]:
+        cy = y
+        y = node_parent[y]
+    while x != y:
+        cx = x
+        x = node_parent[x]
+        cy = y
+        y = node_parent[y]
+    o1 = node_obs[x]
+    o2 = nxt[o1]
+    lo = left_of(point[o1, 0], point[o1, 1], point[o2, 0], point[o2, 1], px, py)
+    near_left = lo >= 0.0
+    if cx < 0:  # X is the ancestor: before Y unless Y is on the near side
+        return (node_left[x] == cy) != near_left
+    return (node_left[x] == cx) == near_left
+
+
+@njit
+def _cell(v, n):
+    """floor(v) clamped to [-1, n] before the conversion (no integer overflow)."""
+    return int(math.floor(min(max(v, -1.0), n + 0.0)))
+
+
+@njit
+def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
+    """RVO2's obstacle neighbours of every agent (the edges :func:`_query_tree` returns, in
+    its order): vertex ids ``ids[start[i]:start[i + 1]]`` of agent i, nearest first. Range
+    as RVO2's computeNeighbors: tau * max_speed + radius. ``tree`` and ``grid``:
+    :meth:`solver.obstacles.ObstacleSet2D.kernel_args`.
+
+    Through the cells of a uniform grid (:func:`build_grid`) around each agent instead of
+    a tree traversal, when there is a grid and the query is finite. Every edge within
+    range is filed in a cell of the block around the range circle. An edge counts when
+    RVO2's traversal would take it: its own node's tests, as :func:`_query_tree` makes
+    them, and the traversal reaching its node -- sure when the edge is nearer than the
+    range by more than ``slack`` (how far the edge reaches across the lines of the
+    ancestors whose far side holds it), else checked along its ancestors. Equal distances
+    keep RVO2's traversal order. One loop, no call per agent (a call with this many
+    arrays costs more than most agents' whole query).
+    """
+    node_obs, node_left, node_right, root, node_parent, node_depth, node_of, slack = tree
+    grid_f, grid_i, cell_start, ent_id, ent_pt, ring, ent_code = grid
+    n = P.shape[0]
     m = point.shape[0]
     T = max(node_obs.shape[0], 1)
     stack_node = np.empty(2 * T + 2, dtype=np.int64)
     stack_phase = np.empty(2 * T + 2, dtype=np.int64)
     nb = np.empty(max(m, 1), dtype=np.int64)
     nb_dist = np.empty(max(m, 1))
-    for i in range(P.shape[0]):
-        rng = tau * max_speed[i] + radius[i]
-        out[i] = _query_tree(P[i, 0], P[i, 1], rng * rng, point, nxt, node_obs, node_left,
-                             node_right, root, stack_node, stack_phase, nb, nb_dist)  # fmt: skip
+    cand = np.empty(max(ent_id.shape[0], 1), dtype=np.int64)
+    start = np.zeros(n + 1, dtype=np.int64)
+    ids = np.empty(max(4 * n, 16), dtype=np.int64)
+    used = 0
+    x0 = grid_f[0]
+    y0 = grid_f[1]
+    h = grid_f[2]
+    NX = grid_i[0]
+    NY = grid_i[1]
+    for agent in range(n):
+        px = P[agent, 0]
+        py = P[agent, 1]
+        rng = tau * max_speed[agent] + radius[agent]
+        range_sq = rng * rng
+        count = 0
+        if not (NX > 0 and math.isfinite(px) and math.isfinite(py) and math.isfinite(range_sq)):
+            count = _query_tree(px, py, range_sq, point, nxt, node_obs, node_left, node_right,
+                                root, stack_node, stack_phase, nb, nb_dist)  # fmt: skip
+        else:
+            r = math.sqrt(range_sq) * (1.0 + 1e-9) + grid_f[3]
+            fx = _cell((px - x0) / h, NX)
+            fy = _cell((py - y0) / h, NY)
+            # The cells in reach (none when no edge is filed within ring[cell] cells of the
+            # agent's: then none is in range).
+            ix0 = max(_cell((px - r - x0) / h, NX), 0)
+            ix1 = min(_cell((px + r - x0) / h, NX), NX - 1)
+            iy0 = max(_cell((py - r - y0) / h, NY), 0)
+            iy1 = min(_cell((py + r - y0) / h, NY), NY - 1)
+            if iy1 < iy0 or (0 <= fx < NX and 0 <= fy < NY and (ring[fx * NY + fy] - 2) * h > r):
+                ix1 = -1
+            pre = range_sq * (1.0 + 1e-9) + grid_f[3] * grid_f[3]
+            nc = 0
+            for ix in range(ix0, ix1 + 1):
+                for k in range(cell_start[ix * NY + iy0], cell_start[ix * NY + iy1 + 1]):
+                    ax = ent_pt[k, 0]
+                    ay = ent_pt[k, 1]
+                    bx = ent_pt[k, 2]
+                    by = ent_pt[k, 3]
+                    lo = left_of(ax, ay, bx, by, px, py)
+                    ex = bx - ax
+                    ey = by - ay
+                    # A cheap superset of the tests below (no division, one branch):
+                    # facing, and line and bounding box in range.
+                    gx = max(min(ax, bx) - px, px - max(ax, bx), 0.0)
+                    gy = max(min(ay, by) - py, py - max(ay, by), 0.0)
+                    # The first cell of the block that holds the edge takes it.
+                    code = ent_code[k]
+                    once = (((code & 2) != 0) | (ix == ix0)) & (
+                        ((code & 1) != 0) | (code >> 2 == iy0)
+                    )
+                    # Kept without a branch (which would mispredict about every other
+                    # entry): the candidates are tested in a second loop.
+                    cand[nc] = k
+                    nc += (
+                        once
+                        & (lo < 0.0)
+                        & (lo * lo < pre * (ex * ex + ey * ey))
+                        & (gx * gx + gy * gy < pre)
+                    )
+            for c in range(nc):
+                k = cand[c]
+                ax = ent_pt[k, 0]
+                ay = ent_pt[k, 1]
+                bx = ent_pt[k, 2]
+                by = ent_pt[k, 3]
+                lo = left_of(ax, ay, bx, by, px, py)
+                ex = bx - ax
+                ey = by - ay
+                # The tests of _query_tree, as it makes them.
+                if not (lo * lo / (ex * ex + ey * ey) < range_sq):
+                    continue
+                d = dist_sq_point_segment(ax, ay, bx, by, px, py)
+                if not (d < range_sq):
+                    continue
+                e = ent_id[k]
+                if count >= nb.shape[0]:
+                    continue
+                X = node_of[e]
+                sure = (math.sqrt(d) + slack[X]) ** 2 < range_sq * (1.0 - 1e-9)
+                if not sure and not _reached(X, px, py, range_sq, point, nxt, node_obs,
+                                             node_left, node_parent):  # fmt: skip
+                    continue
+                i = count
+                count += 1
+                while i > 0 and (
+                    d < nb_dist[i - 1]
+                    or (
+                        d == nb_dist[i - 1]
+                        and _before(
+                            X,
+                            node_of[nb[i - 1]],
+                            px,
+                            py,
+                            point,
+                            nxt,
+                            node_obs,
+                            node_left,
+                            node_parent,
+                            node_depth,
+                        )  # fmt: skip
+                    )
+                ):
+                    nb[i] = nb[i - 1]
+                    nb_dist[i] = nb_dist[i - 1]
+                    i -= 1
+                nb[i] = e
+                nb_dist[i] = d
+        if used + count > ids.shape[0]:
+            grown = np.empty(2 * (used + count), dtype=np.int64)
+            grown[:used] = ids[:used]
+            ids = grown
+        ids[used : used + count] = nb[:count]
+        used += count
+        start[agent + 1] = used
+    return start, ids[:used]
+
+
+@njit
+def tree_links(node_obs, node_left, node_right, m, node_parent, node_depth, node_of):
+    """Each node's parent (-1 at the root) and depth, and each edge's node."""
+    T = node_obs.shape[0]
+    for v in range(m):
+        node_of[v] = -1
+    for node in range(T):
+        node_parent[node] = -1
+    for node in range(T):
+        node_of[node_obs[node]] = node
+        for child in (node_left[node], node_right[node]):
+            if child >= 0:
+                node_parent[child] = node
+    for node in range(T):  # parents come before their children
+        p = node_parent[node]
+        node_depth[node] = 0 if p < 0 else node_depth[p] + 1
+
+
+@njit
+def tree_slack(point, nxt, node_obs, node_left, node_parent, tol, out):
+    """out[node]: how far [m] the node's edge reaches across the line of an ancestor whose
+    other side it was filed under (0 but for RVO2's 1e-5 classification tolerance and
+    split points' rounding), plus ``tol``; inf under a zero-length line."""
+    for X in range(node_obs.shape[0]):
+        o1 = node_obs[X]
+        o2 = nxt[o1]
+        s = 0.0
+        C = X
+        A = node_parent[X]
+        while A >= 0:
+            a1 = node_obs[A]
+            a2 = nxt[a1]
+            ex = point[a2, 0] - point[a1, 0]
+            ey = point[a2, 1] - point[a1, 1]
+            ee = ex * ex + ey * ey
+            if not (ee > 0.0):
+                s = np.inf
+                break
+            l1 = left_of(point[a1, 0], point[a1, 1], point[a2, 0], point[a2, 1], point[o1, 0],
+                         point[o1, 1])  # fmt: skip
+            l2 = left_of(point[a1, 0], point[a1, 1], point[a2, 0], point[a2, 1], point[o2, 0],
+                         point[o2, 1])  # fmt: skip
+            v = max(-l1, -l2, 0.0) if node_left[A] == C else max(l1, l2, 0.0)
+            s = max(s, v / math.sqrt(ee))
+            C = A
+            A = node_parent[A]
+        out[X] = s + tol
+
+
+@njit
+def _file_edges(point, nxt, x0, y0, h, NX, NY, counts, ent_id, ent_pt, ent_code):
+    """build_grid's two passes: count the edges of each cell in counts[c + 1] (ent_id
+    empty), or file them at counts[c], counts[c] + 1, ... (then counts[c] ends where the
+    cell's list ends)."""
+    fill = ent_id.shape[0] > 0
+    for e in range(point.shape[0]):
+        f = nxt[e]
+        ax = point[e, 0]
+        ay = point[e, 1]
+        bx = point[f, 0]
+        by = point[f, 1]
+        jx0 = min(max(_cell((min(ax, bx) - x0) / h, NX), 0), NX - 1)
+        jx1 = min(max(_cell((max(ax, bx) - x0) / h, NX), 0), NX - 1)
+        jy0 = min(max(_cell((min(ay, by) - y0) / h, NY), 0), NY - 1)
+        jy1 = min(max(_cell((max(ay, by) - y0) / h, NY), 0), NY - 1)
+        for ix in range(jx0, jx1 + 1):
+            for iy in range(jy0, jy1 + 1):
+                c = ix * NY + iy
+                if not fill:
+                    counts[c + 1] += 1
+                    continue
+                k = counts[c]
+                counts[c] += 1
+                ent_id[k] = e
+                ent_pt[k, 0] = ax
+                ent_pt[k, 1] = ay
+                ent_pt[k, 2] = bx
+                ent_pt[k, 3] = by
+                # The entry's row, and whether it is in the first column / row of the edge.
+                ent_code[k] = 4 * iy + (2 if ix == jx0 else 0) + (1 if iy == jy0 else 0)
+
+
+@njit
+def build_grid(point, nxt, x0, y0, h, NX, NY):
+    """A uniform grid of cells h [m] wide from (x0, y0), NX by NY: for each cell (row-major,
+    cell ix * NY + iy) the edges whose bounding box reaches it. Returns (cell_start, ent_id,
+    ent_pt, ring, ent_code): the edges of cell c are ent_id[cell_start[c]:cell_start[c +
+    1]], ent_pt their end points, ent_code 4 * the cell's row + 2 (the edge's first column)
+    + 1 (its first row), so that a query over a block of cells takes each edge once, in
+    the first cell of the block it is filed in; ring, per cell, how many cells away the
+    nearest cell with an edge is."""
+    cells = NX * NY
+    start = np.zeros(cells + 1, dtype=np.int64)
+    _file_edges(point, nxt, x0, y0, h, NX, NY, start, np.empty(0, dtype=np.int64),
+                np.empty((0, 4)), np.empty(0, dtype=np.int64))  # fmt: skip
+    for c in range(cells):
+        start[c + 1] += start[c]
+    total = start[cells]
+    ent_id = np.empty(total, dtype=np.int64)
+    ent_pt = np.empty((total, 4))
+    ent_code = np.empty(total, dtype=np.int64)
+    cursor = start.copy()
+    if total > 0:
+        _file_edges(point, nxt, x0, y0, h, NX, NY, cursor, ent_id, ent_pt, ent_code)
+    # ring[c]: the Chebyshev distance (in cells) from c to the nearest cell with an edge
+    # (two chamfer sweeps, exact for that metric).
+    big = NX + NY + 2
+    ring = np.empty(cells, dtype=np.int64)
+    for c in range(cells):
+        ring[c] = 0 if start[c + 1] > start[c] else big
+    for ix in range(NX):
+        for iy in range(NY):
+            c = ix * NY + iy
+            for jx, jy in ((ix - 1, iy - 1), (ix - 1, iy), (ix - 1, iy + 1), (ix, iy - 1)):
+                if 0 <= jx < NX and 0 <= jy < NY:
+                    ring[c] = min(ring[c], ring[jx * NY + jy] + 1)
+    for ix in range(NX - 1, -1, -1):
+        for iy in range(NY - 1, -1, -1):
+            c = ix * NY + iy
+            for jx, jy in ((ix + 1, iy + 1), (ix + 1, iy), (ix + 1, iy - 1), (ix, iy + 1)):
+                if 0 <= jx < NX and 0 <= jy < NY:
+                    ring[c] = min(ring[c], ring[jx * NY + jy] + 1)
+    return start, ent_id, ent_pt, ring, ent_code
+
+
+@njit
+def polygon_lines(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid):
+    """RVO2's obstacle rows of every agent, from the obstacle neighbours of
+    :func:`neighbor_lists` (same ``tree``, ``grid``): rows[start[i]:start[i + 1]] are agent
+    i's, each (normal x, normal y, offset)."""
+    n = P.shape[0]
+    nb_start, ids = neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid)
+    w = 1
+    for i in range(n):
+        w = max(w, nb_start[i + 1] - nb_start[i])
+    lp = np.empty((w, 2))
+    ld = np.empty((w, 2))
+    start = np.zeros(n + 1, dtype=np.int64)
+    rows = np.empty((max(ids.shape[0], 1), 3))  # at most one row per neighbour
+    used = 0
+    for i in range(n):
+        c = nb_start[i + 1] - nb_start[i]
+        if c > 0:
+            cnt = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
+                                       unit_dir, convex, nxt, prev,
+                                       ids[nb_start[i] : nb_start[i + 1]], c, lp, ld)  # fmt: skip
+            for k in range(cnt):
+                nx = -ld[k, 1]
+                ny = ld[k, 0]
+                rows[used, 0] = nx
+                rows[used, 1] = ny
+                rows[used, 2] = nx * lp[k, 0] + ny * lp[k, 1]
+                used += 1
+        start[i + 1] = used
+    return start, rows
+
+
+@njit
+def insert_rows(normals, offsets, L, start, rows):
+    """normals (n, K, d) and offsets (n, K) with agent i's rows rows[start[i]:start[i + 1]]
+    ((normal, offset) each) in k new columns after the first L, k the most any agent has
+    (padding, N = 0 and b = -1, after an agent's own). Returns (normals, offsets, k)."""
+    n, K, d = normals.shape
+    k = 0
+    for i in range(n):
+        k = max(k, start[i + 1] - start[i])
+    N = np.empty((n, K + k, d))
+    b = np.empty((n, K + k))
+    N[:, :L] = normals[:, :L]
+    b[:, :L] = offsets[:, :L]
+    N[:, L + k :] = normals[:, L:]
+    b[:, L + k :] = offsets[:, L:]
+    for i in range(n):
+        r = start[i]
+        for j in range(L, L + k):
+            if r < start[i + 1]:
+                for a in range(d):
+                    N[i, j, a] = rows[r, a]
+                b[i, j] = rows[r, d]
+                r += 1
+            else:
+                for a in range(d):
+                    N[i, j, a] = 0.0
+                b[i, j] = -1.0
+    return N, b, k
 
 
 # ------------------------------------------------------------------------------ 3D
@@ -680,15 +1008,20 @@ def classify_edges(obs, split, point, nxt, out_side, out_t):
 
 @njit
 def rows_missed(N, b, v, start, stop, tol, out):
-    """out[i]: whether velocity v[i] misses one of agent i's rows start..stop-1
-    (N[i, j] . v[i] < b[i, j] - tol; padding rows, N = 0 and b = -1, never miss)."""
+    """out[i]: whether velocity v[i] (0 when not finite) misses one of agent i's rows
+    start..stop-1 (N[i, j] . v[i] < b[i, j] - tol; padding rows, N = 0 and b = -1, never
+    miss)."""
     n, _, d = N.shape
     for i in range(n):
+        finite = True
+        for a in range(d):
+            finite = finite and math.isfinite(v[i, a])
         miss = False
         for j in range(start, stop):
             s = 0.0
-            for a in range(d):
-                s += N[i, j, a] * v[i, a]
+            if finite:
+                for a in range(d):
+                    s += N[i, j, a] * v[i, a]
             if s < b[i, j] - tol:
                 miss = True
                 break

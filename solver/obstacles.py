@@ -267,6 +267,10 @@ class ObstacleSet2D:
         self.node_left = np.zeros(0, dtype=np.int64)
         self.node_right = np.zeros(0, dtype=np.int64)
         self.root = -1
+        self._links: tuple[Any, ...] = ()  # node parents, depths, edges' nodes, slacks
+        self._scale = 1.0
+        self._extent: tuple[Array, Array] | None = None
+        self._grids: dict[float, tuple[Any, ...]] = {}
 
     @classmethod
     def from_polygons(cls, polygons: Iterable[Polygon]) -> ObstacleSet2D:
@@ -323,6 +327,19 @@ class ObstacleSet2D:
         self.node_obs = np.ascontiguousarray(arr[:, 0])
         self.node_left = np.ascontiguousarray(arr[:, 1])
         self.node_right = np.ascontiguousarray(arr[:, 2])
+        # What the grid query needs to give the tree's answer (solver/_obstacle_kernels.py).
+        T, m = len(self.node_obs), len(self._point)
+        parent = np.empty(T, dtype=np.int64)
+        depth = np.empty(T, dtype=np.int64)
+        node_of = np.empty(m, dtype=np.int64)
+        OK.tree_links(self.node_obs, self.node_left, self.node_right, m, parent, depth, node_of)
+        self._scale = 1.0 + (float(np.max(np.abs(self.point))) if m else 0.0)
+        slack = np.empty(T)
+        OK.tree_slack(self.point, self.next, self.node_obs, self.node_left, parent,
+                      1e-10 * self._scale, slack)  # fmt: skip
+        self._links = (parent, depth, node_of, slack)
+        self._extent = (self.point.min(axis=0), self.point.max(axis=0)) if m else None
+        self._grids = {}
         self.processed = True
 
     def _build(self, ids: list[int], nodes: list[list[int]]) -> int:
@@ -384,34 +401,95 @@ class ObstacleSet2D:
             work.append((lefts, me, 1))
         return root
 
+    #: Fewest agents a query takes the grid for (built once per scene and cell size; a few
+    #: agents, e.g. one request's, walk the tree instead).
+    GRID_MIN_AGENTS = 16
+
+    def kernel_args(self, reach: Array, grid: bool = True) -> tuple[Any, Any]:
+        """The tree and the grid, as :func:`solver._obstacle_kernels.neighbor_lists` takes
+        them, for agents whose ranges are ``reach`` [m]; ``grid=False`` (or fewer than
+        :attr:`GRID_MIN_AGENTS` agents): RVO2's tree traversal only (also the reference the
+        grid query is tested against)."""
+        tree = (self.node_obs, self.node_left, self.node_right, self.root, *self._links)
+        use = grid and np.size(reach) >= self.GRID_MIN_AGENTS
+        return tree, self._grid(reach if use else None)
+
+    def _grid(self, reach: Array | None) -> tuple[Any, ...]:
+        # Cells about as wide as the largest range (a power of two, so that calls with
+        # nearly the same ranges share one grid), at most ~4 per edge plus 4,096.
+        m = self.num_vertices
+        r = float(np.max(reach)) if reach is not None and m and np.size(reach) else math.nan
+        if not (math.isfinite(r) and r > 0.0) and reach is not None and m:
+            ok = np.asarray(reach, dtype=float)
+            ok = ok[np.isfinite(ok) & (ok > 0.0)]
+            r = float(ok.max()) if ok.size else math.nan
+        if not (math.isfinite(r) and r > 0.0):
+            z = np.zeros(0, dtype=np.int64)
+            return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64), z,
+                    np.zeros((0, 4)), z, z)  # fmt: skip
+        assert self._extent is not None
+        lo, hi = self._extent
+        h = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
+        cap = 4 * m + 4_096
+        while True:
+            nx, ny = int((hi[0] - lo[0]) / h) + 3, int((hi[1] - lo[1]) / h) + 3
+            if nx * ny <= cap:
+                break
+            h *= 2.0
+        got = self._grids.get(h)
+        if got is None:
+            x0, y0 = float(lo[0]) - h, float(lo[1]) - h
+            got = (np.array([x0, y0, h, 1e-10 * self._scale]), np.array([nx, ny], dtype=np.int64),
+                   *OK.build_grid(self.point, self.next, x0, y0, h, nx, ny))  # fmt: skip
+            if len(self._grids) >= 4:
+                self._grids.clear()
+            self._grids[h] = got
+        return got
+
+    def row_lists(
+        self, P: Array, V: Array, radius: Array, max_speed: Array, tau: float
+    ) -> tuple[IntArray, Array]:
+        """RVO2's obstacle rows of every agent: agent i's are rows[start[i]:start[i + 1]],
+        (normal x, normal y, offset) each. Returns (start, rows)."""
+        radius = np.ascontiguousarray(radius, dtype=float)
+        max_speed = np.ascontiguousarray(max_speed, dtype=float)
+        tree, grid = self.kernel_args(tau * max_speed + radius)
+        start, rows = OK.polygon_lines(
+            np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(V, dtype=float), radius,
+            max_speed, float(tau), self.point, self.unit_dir, self.convex, self.next, self.prev,
+            tree, grid,
+        )  # fmt: skip
+        return start, rows
+
     def rows(
         self, P: Array, V: Array, radius: Array, max_speed: Array, tau: float
     ) -> tuple[Array, Array]:
-        """RVO2's obstacle rows of every agent: (normals (n, K, 2), offsets (n, K))."""
+        """RVO2's obstacle rows of every agent: (normals (n, K, 2), offsets (n, K)), K the
+        most any agent has (padding: N = 0, b = -1)."""
         n = P.shape[0]
-        K = 8
-        while True:
-            N = np.empty((n, K, 2))
-            b = np.empty((n, K))
-            cnt = np.empty(n, dtype=np.int64)
-            need = OK.polygon_rows(
-                np.ascontiguousarray(P), np.ascontiguousarray(V), np.ascontiguousarray(radius),
-                np.ascontiguousarray(max_speed), float(tau), self.point, self.unit_dir,
-                self.convex, self.next, self.prev, self.node_obs, self.node_left,
-                self.node_right, self.root, N, b, cnt,
-            )  # fmt: skip
-            if need <= K:
-                k = max(int(need), 0)
-                return N[:, :k], b[:, :k]
-            K = int(need)
+        start, rows = self.row_lists(P, V, radius, max_speed, tau)
+        N, b, _k = OK.insert_rows(np.zeros((n, 0, 2)), np.zeros((n, 0)), 0, start, rows)
+        return N, b
+
+    def neighbors(
+        self, P: Array, radius: Array, max_speed: Array, tau: float, grid: bool = True
+    ) -> list[IntArray]:
+        """RVO2's obstacle neighbours of each agent: vertex ids, nearest first (``grid=False``:
+        by RVO2's tree traversal, the reference)."""
+        radius = np.ascontiguousarray(radius, dtype=float)
+        max_speed = np.ascontiguousarray(max_speed, dtype=float)
+        tree, g = self.kernel_args(tau * max_speed + radius, grid)
+        start, ids = OK.neighbor_lists(np.ascontiguousarray(P, dtype=float), radius, max_speed,
+                                       float(tau), self.point, self.next, tree, g)  # fmt: skip
+        return [ids[start[i] : start[i + 1]] for i in range(P.shape[0])]
 
     def neighbor_counts(self, P: Array, radius: Array, max_speed: Array, tau: float) -> IntArray:
-        out = np.empty(P.shape[0], dtype=np.int64)
-        OK.obstacle_neighbor_count(
-            np.ascontiguousarray(P), np.ascontiguousarray(radius), np.ascontiguousarray(max_speed),
-            float(tau), self.point, self.next, self.node_obs, self.node_left, self.node_right,
-            self.root, out,
-        )  # fmt: skip
+        radius = np.ascontiguousarray(radius, dtype=float)
+        max_speed = np.ascontiguousarray(max_speed, dtype=float)
+        tree, grid = self.kernel_args(tau * max_speed + radius)
+        start, _ids = OK.neighbor_lists(np.ascontiguousarray(P, dtype=float), radius, max_speed,
+                                        float(tau), self.point, self.next, tree, grid)  # fmt: skip
+        out: IntArray = np.diff(start)
         return out
 
     def query_visibility(self, q1: Sequence[float], q2: Sequence[float], radius: float) -> bool:
@@ -609,10 +687,12 @@ class Scene:
     def empty(self) -> bool:
         return self.set2d is None and self.set3d is None
 
-    def rows(
+    def row_lists(
         self, P: Array, V: Array, radius: Array, max_speed: Array, opts: Options,
         padded: Array | None = None,
-    ) -> tuple[Array, Array]:  # fmt: skip
+    ) -> tuple[IntArray, Array]:  # fmt: skip
+        """The shapes' rows of every agent: agent i's are rows[start[i]:start[i + 1]],
+        (normal, offset) each. Returns (start, rows)."""
         n, d = P.shape
         # The margin of an agent and a static shape: options.safety_margin exactly, else
         # the pair rule of solver/_geom_kernels.py with the shape at rest (``padded``: the
@@ -621,10 +701,24 @@ class Scene:
             np.asarray(radius, dtype=float) + shape_margin(opts, max_speed, radius, d)
         )  # fmt: skip
         if self.set2d is not None:
-            return self.set2d.rows(P, V, R, max_speed, opts.obstacle_tau)
+            return self.set2d.row_lists(P, V, R, max_speed, opts.obstacle_tau)
         if self.set3d is not None:
-            return self.set3d.rows(P, R, max_speed, opts.obstacle_tau, opts.time_step, 0.0)
-        return np.zeros((n, 0, d)), np.zeros((n, 0))
+            N, b = self.set3d.rows(P, R, max_speed, opts.obstacle_tau, opts.time_step, 0.0)
+            k = N.shape[1]
+            rows = np.concatenate([N, b[:, :, None]], axis=2).reshape(n * k, d + 1)
+            return np.arange(n + 1, dtype=np.int64) * k, rows
+        return np.zeros(n + 1, dtype=np.int64), np.zeros((0, d + 1))
+
+    def rows(
+        self, P: Array, V: Array, radius: Array, max_speed: Array, opts: Options,
+        padded: Array | None = None,
+    ) -> tuple[Array, Array]:  # fmt: skip
+        """The shapes' rows of every agent: (normals (n, K, d), offsets (n, K)), K the most
+        any agent has (padding: N = 0, b = -1)."""
+        n, d = P.shape
+        start, rows = self.row_lists(P, V, radius, max_speed, opts, padded)
+        N, b, _k = OK.insert_rows(np.zeros((n, 0, d)), np.zeros((n, 0)), 0, start, rows)
+        return N, b
 
 
 def shape_margin(opts: Options, max_speed: Array, radius: Array, dim: int) -> Array:
@@ -636,8 +730,9 @@ def shape_margin(opts: Options, max_speed: Array, radius: Array, dim: int) -> Ar
     if opts.safety_margin is not None:
         return np.full(r.shape, float(opts.safety_margin))
     out = np.empty(r.shape)
-    shape_margins(math.nan, np.broadcast_to(s, r.shape).copy(), r, float(opts.time_step), dim,
-                  out)  # fmt: skip
+    if s.shape != r.shape:
+        s = np.broadcast_to(s, r.shape).copy()
+    shape_margins(math.nan, s, r, float(opts.time_step), dim, out)
     return out
 
 
@@ -660,16 +755,16 @@ def add_scene_rows(batch: Any, P: Array, V: Array, radius: Array, max_speed: Arr
     padded = np.ravel(np.asarray(radius, dtype=float)) + shape_margin(
         opts, max_speed, radius, scene.dim
     )
-    N, b = scene.rows(P, V, radius, max_speed, opts, padded)
-    k = N.shape[1]
+    start, rows = scene.row_lists(P, V, radius, max_speed, opts, padded)
     # The safe horizon checks every answer against the shapes (solver/select.py).
     checked = {"scene": scene, "scene_pos": np.asarray(P, dtype=float).reshape(-1, scene.dim),
                "scene_radius": padded}  # fmt: skip
-    if k == 0:
+    if rows.shape[0] == 0:
         return replace(batch, **checked)
     L = int(batch.n_limits[0])
-    normals = np.concatenate([batch.normals[:, :L], N, batch.normals[:, L:]], axis=1)
-    offsets = np.concatenate([batch.offsets[:, :L], b, batch.offsets[:, L:]], axis=1)
+    # Written into their columns of new arrays in one compiled pass (no padded block, no
+    # concatenation).
+    normals, offsets, k = OK.insert_rows(batch.normals, batch.offsets, L, start, rows)
     return replace(
         batch,
         **checked,
