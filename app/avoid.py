@@ -19,7 +19,9 @@ from app.schemas import (
     MAX_NEIGHBORS,
     AvoidBatchRequest,
     AvoidRequest,
+    ObstacleIn,
     OptionsIn,
+    agent_to_domain,
     format_validation_error,
     obstacles_to_domain,
     to_domain,
@@ -28,7 +30,7 @@ from app.schemas import (
 )
 from solver.backends import registry
 from solver.reachable import search_size
-from solver.select import select_velocities, select_velocity
+from solver.select import select_builtin, select_velocities, select_velocity
 from solver.types import STATUS_BY_CODE, Options, Status
 
 log = logging.getLogger(__name__)
@@ -100,6 +102,9 @@ def parse_request(
 
 def answer(req: AvoidRequest) -> dict[str, Any]:
     """The /avoid response for a validated request; BadRequest for semantic errors."""
+    quick = _answer_builtin(req)
+    if quick is not None:
+        return quick
     try:
         agent, neighbors, obstacles, options = to_domain(req)
     except ValueError as exc:
@@ -112,6 +117,28 @@ def answer(req: AvoidRequest) -> dict[str, Any]:
         # A defect, not the input's fault: answer the safe behaviour and say why.
         log.exception("selection failed; answering stop")
         return stop_answer(agent.dim, options.method, f"internal error ({type(exc).__name__})")
+
+
+def _answer_builtin(req: AvoidRequest) -> dict[str, Any] | None:
+    """The answer of a request for the built-in solver without shapes or turn limits
+    (most of them), straight from the validated request models to the one-call selection
+    (:func:`solver.select.select_builtin`) without per-neighbour value objects; None for
+    any other request (and for a non-finite answer: the general path brakes)."""
+    t0 = time.perf_counter()
+    if not all(isinstance(ob, ObstacleIn) for ob in req.obstacles):
+        return None
+    try:
+        options = to_options(req.options)
+        backend = registry.resolve(options.solver)
+        if options.method == "report" or backend is None or backend.name != "exact":
+            return None
+        agent = agent_to_domain(req.agent)
+        if agent.turn_limited:
+            return None
+        sel = select_builtin(agent, req.neighbors, req.obstacles, options, t0)
+    except Exception:  # bad input or a defect: the general path answers and reports it
+        return None
+    return None if sel is None else sel.to_dict()
 
 
 def stop_answer(dim: int, method: str, reason: str) -> dict[str, Any]:

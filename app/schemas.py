@@ -398,18 +398,12 @@ class AvoidResponse(BaseModel):
     diagnostics: dict[str, Any]
 
 
-def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Any], Options]:
-    """Solver value types from a validated request (may raise ValueError naming a field).
-
-    The request was validated by pydantic (finite, in range, one dimension), so the value
-    objects are built without re-checking every number (``solver.types.trusted``)."""
-    a = req.agent
-    d = len(a.position)
-    zero = (0.0,) * d
-    agent = trusted(
+def agent_to_domain(a: AgentIn) -> Agent:
+    """The solver Agent of a validated request agent."""
+    return trusted(
         Agent,
         position=tuple(a.position),
-        velocity=tuple(a.velocity) if a.velocity else zero,
+        velocity=tuple(a.velocity) if a.velocity else (0.0,) * len(a.position),
         preferred_velocity=tuple(a.preferred_velocity),
         radius=a.radius,
         max_speed=a.max_speed,
@@ -418,6 +412,15 @@ def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Any], Opti
         min_speed=a.min_speed,
         max_climb_angle=a.max_climb_angle,
     )
+
+
+def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Any], Options]:
+    """Solver value types from a validated request (may raise ValueError naming a field).
+
+    The request was validated by pydantic (finite, in range, one dimension), so the value
+    objects are built without re-checking every number (``solver.types.trusted``)."""
+    agent = agent_to_domain(req.agent)
+    zero = (0.0,) * agent.dim
     neighbors = [
         trusted(
             Neighbor,

@@ -101,7 +101,7 @@ def main() -> None:
             lambda i: prepare_json(bodies[i % 64], *args), 1000),
         "/avoid: to_domain": best(lambda i: to_domain(reqs[i % 64]), 1000),  # type: ignore[arg-type]
         "/avoid: select_velocity": best(lambda i: select_velocity(*doms[i % 64]), 1000),
-        "/avoid: answer_or_error (to_domain + select + to_dict)": best(
+        "/avoid: answer_or_error (the whole answer)": best(
             lambda i: answer_or_error(reqs[i % 64]), 1000),  # type: ignore[arg-type]
     }  # fmt: skip
     bargs = (cfg.max_agents, cfg.max_neighbors, cfg.max_batch_work, cfg.default_method,

@@ -296,14 +296,15 @@ def body_table(agent: Agent, neighbors: Sequence[Neighbor], d: int) -> Array:
     """One request's bodies (the agent first, then its neighbours) as one (J + 1, 3 d + 5)
     table, converted in one call (a request's cost is mostly per-call overhead, not
     arithmetic). Columns: position, velocity, preferred velocity, radius, speed limit,
-    priority, cooperative (0/1), share of the avoiding (NaN: none)."""
+    priority, cooperative (0/1), share of the avoiding (NaN: none). The neighbours may be
+    any validated objects with :class:`Neighbor`'s fields (a velocity of None is zero)."""
     nan = math.nan
     top = agent.max_speed
     zero = (0.0,) * d
     return np.array(
-        [(*agent.position, *agent.velocity, *agent.preferred_velocity, agent.radius, top,
-          agent.priority, 1.0, nan)]
-        + [(*nb.position, *nb.velocity, *zero, nb.radius,
+        [(*agent.position, *(agent.velocity or zero), *agent.preferred_velocity, agent.radius,
+          top, agent.priority, 1.0, nan)]
+        + [(*nb.position, *(nb.velocity or zero), *zero, nb.radius,
             top if nb.max_speed is None else nb.max_speed, nb.priority,
             1.0 if nb.cooperative else 0.0,
             nan if nb.responsibility is None else nb.responsibility) for nb in neighbors],

@@ -379,7 +379,7 @@ def select_velocity(
     if backend is not None and backend.name == "exact" and not agent.turn_limited:
         circles, shapes = split_obstacles(obstacles)
         if not shapes:
-            answer = _select_builtin(agent, neighbors, circles, opts, t0)
+            answer = select_builtin(agent, neighbors, circles, opts, t0)
             if answer is not None:
                 return answer
     cs = build_constraints(agent, neighbors, obstacles, opts)
@@ -427,17 +427,21 @@ def select_velocity(
     )
 
 
-def _select_builtin(
+def select_builtin(
     agent: Agent,
-    neighbors: Sequence[Neighbor],
-    circles: Sequence[Obstacle],
+    neighbors: Sequence[Any],
+    circles: Sequence[Any],
     opts: Options,
-    t0: float,
+    t0: float | None = None,
 ) -> Selection | None:
     """:func:`select_velocity` with the built-in solver and no shapes or turn limits, in one
     compiled call (:func:`solver._kernels.select_one`: the same batch builder, chain and
     tightness test as the general path); None for a non-finite answer (the general path
-    brakes)."""
+    brakes). ``neighbors``/``circles``: :class:`Neighbor`/:class:`Obstacle` or validated
+    objects with their fields (the service passes its request models); ``t0``: when the
+    selection started (``time.perf_counter``), for ``solve_time_us``."""
+    if t0 is None:
+        t0 = time.perf_counter()
     d = check_dimensions(agent, neighbors, circles)
     O = len(circles)
     v_, code, fail, horizon, count, n_limits, raised, in_use, at, speed_at, accel_at, mttc = K.select_one(

@@ -425,6 +425,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
         docs_url=None,
         redoc_url=None,
+        # The service's own metrics are Prometheus (/metrics); FastAPI's OpenTelemetry
+        # hooks only when asked for (their per-request check is not free).
+        telemetry=None if cfg.otel else {"tracing": False, "metrics": False, "logs": False},
     )
     app.state.settings = cfg
     app.state.store = store

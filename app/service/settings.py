@@ -85,6 +85,11 @@ class Settings(BaseSettings):
         description="jobs up to this many agents x steps record trajectories "
         "for the console's playback (about 25 bytes per agent-step in 2D); 0: never",
     )
+    otel: bool = Field(
+        False,
+        description="FastAPI's native OpenTelemetry tracing and metrics (global providers); "
+        "off by default: checking for them costs every request about 10 us",
+    )
     monitor: str | None = Field(
         None, description="HOST:PORT to listen on for gateway beacons (console live swarm)"
     )

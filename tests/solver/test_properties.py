@@ -215,12 +215,12 @@ def test_one_call_path_equals_the_general_path(sc, n_obs, method, accel, limits,
         altitude_max=20.0 if limits and d == 3 else None,
     )  # fmt: skip
     fast = select_velocity(agent, nbs, obs, opts)
-    saved = S._select_builtin
-    S._select_builtin = lambda *a: None  # type: ignore[assignment]
+    saved = S.select_builtin
+    S.select_builtin = lambda *a: None  # type: ignore[assignment]
     try:
         general = select_velocity(agent, nbs, obs, opts)
     finally:
-        S._select_builtin = saved
+        S.select_builtin = saved
     assert fast.velocity == general.velocity
     assert fast.status == general.status
     assert fast.solver == general.solver == "exact"
