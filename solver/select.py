@@ -437,12 +437,17 @@ def select_builtin(
     """:func:`select_velocity` with the built-in solver and no shapes or turn limits, in one
     compiled call (:func:`solver._kernels.select_one`: the same batch builder, chain and
     tightness test as the general path); None for a non-finite answer (the general path
-    brakes). ``neighbors``/``circles``: :class:`Neighbor`/:class:`Obstacle` or validated
-    objects with their fields (the service passes its request models); ``t0``: when the
-    selection started (``time.perf_counter``), for ``solve_time_us``."""
+    brakes, and for a turn-limited agent or the report's method). ``neighbors``/``circles``:
+    :class:`Neighbor`/:class:`Obstacle` or validated objects with their fields (the service
+    passes its request models); ``t0``: when the selection started (``time.perf_counter``),
+    for ``solve_time_us``."""
     if t0 is None:
         t0 = time.perf_counter()
+    if agent.turn_limited or opts.method not in METHOD_CODE:
+        return None  # the general path: the reachable set, or the report's method
     d = check_dimensions(agent, neighbors, circles)
+    if opts.weights is not None and len(opts.weights) != d:
+        raise ValueError(f"options.weights: has {len(opts.weights)} components, agent is {d}D")
     O = len(circles)
     v_, code, fail, horizon, count, n_limits, raised, in_use, at, speed_at, accel_at, mttc = K.select_one(
         METHOD_CODE[opts.method], body_table(agent, neighbors, d),
