@@ -195,7 +195,7 @@ class HeavyGate:
         if self._sem is None:  # created in the serving loop
             self._sem = asyncio.Semaphore(self._slots)
         async with self._sem:
-            if not batch and (path != "/avoid" or scope["method"] != "POST"):
+            if not batch and (path != "/avoid" or scope["method"] != "POST" or not _is_json(scope)):
                 await self.app(scope, receive, send)
                 return
             message = await receive()  # the whole body: BodyLimit (outside) buffered it
