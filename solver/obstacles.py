@@ -649,8 +649,14 @@ class Scene:
         if self.set2d is not None and self.set3d is None:
             # Only agents with an edge facing them within reach (|v| horizon + radius, by
             # RVO2's compiled obstacle-tree query) can touch one: most agents skip the rest.
+            # That query takes only edges an agent is outside of: one that already touches
+            # a polygon (inside it, on a vertex or an edge's line) is checked too.
             speed = np.linalg.norm(V, axis=1)
-            rows = rows[self.set2d.neighbor_counts(P, R, speed, float(horizon)) > 0]
+            facing = self.set2d.neighbor_counts(P, R, speed, float(horizon)) > 0
+            rest = np.flatnonzero(~facing)
+            if rest.size:
+                facing[rest[self.touching(P[rest], R[rest])]] = True
+            rows = rows[facing]
             if rows.size == 0:
                 return t
         Pr, Vr, Rr = P[rows], V[rows], R[rows]
@@ -682,6 +688,18 @@ class Scene:
             lo = np.where(now, lo, mid)
         t[rows[at]] = lo
         return t
+
+    def touching(self, P: Array, radius: Array) -> NDArray[np.bool_]:
+        """Per agent, whether a ball of ``radius`` (n,) at ``P`` (n, d) touches a shape
+        now (inside one included)."""
+        hit = np.zeros(len(P), dtype=np.bool_)
+        if len(P) == 0 or self.empty:
+            return hit
+        P = np.ascontiguousarray(P, dtype=float)
+        R = np.ascontiguousarray(radius, dtype=float)
+        ai, _si, ratio, _end = self.contacts.ratios(P, np.zeros_like(P), 1.0, R, ends=False)
+        hit[ai[ratio < 1.0 - 1e-9]] = True
+        return hit
 
     @property
     def empty(self) -> bool:

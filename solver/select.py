@@ -187,6 +187,9 @@ def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
         miss = np.zeros(batch.n, dtype=np.bool_)
         if b > a:
             OK.rows_missed(batch.normals, batch.offsets, out.v, a, b, 1e-9, miss)
+        # Not for an agent already touching a shape (RVO2's rows then only push it out,
+        # and one inside a polygon has none): its answers are checked as well.
+        miss |= batch.scene.touching(batch.scene_pos, batch.scene_radius)
         rows = np.flatnonzero(miss)
         if rows.size == 0:
             return

@@ -38,3 +38,25 @@ def test_a_chunked_body_of_another_type_is_refused_as_a_sized_one_is(client, cty
     chunked = client.post("/avoid", content=_chunked(raw), headers={"content-type": ctype})
     assert sized.status_code == 422, sized.text
     assert (chunked.status_code, chunked.json()) == (sized.status_code, sized.json())
+
+
+TRIANGLE = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]  # counter-clockwise
+SQUARE = [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+
+
+@pytest.mark.parametrize(
+    "vertices",
+    [TRIANGLE, SQUARE, [[0.3, -1.0], [0.3, 1.0]]],  # agent on a vertex, inside, on a segment
+    ids=["on-a-vertex", "inside", "segment-through-the-agent"],
+)
+def test_an_agent_touching_a_polygon_is_not_answered_safe_for_the_horizon(client, vertices):
+    """The agent (radius 0.5 at the origin) already overlaps the polygon: no answer is clear
+    of it for the full horizon, so none may be optimal/grid with safe_horizon_s = tau
+    (README "Statuses": shapes count in safe_horizon_s). RVO2's obstacle query, which the
+    horizon check uses to skip far agents, takes only edges the agent is outside of."""
+    body = {"agent": AGENT, "obstacles": [{"type": "polygon", "vertices": vertices}]}
+    r = client.post("/avoid", json=body)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["safe_horizon_s"] < 5.0, out
+    assert out["status"] in ("relaxed", "stop"), out
