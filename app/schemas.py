@@ -487,7 +487,7 @@ def format_validation_error(exc: ValidationError) -> str:
 
 
 class SwarmAgentIn(TurnLimitsIn):
-    id: str | int
+    id: str | StrictInt  # strict: JSON true/false and 1.0 are not ids
     position: Vec
     velocity: Vec | None = None
     preferred_velocity: Vec

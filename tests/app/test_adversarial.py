@@ -60,3 +60,14 @@ def test_an_agent_touching_a_polygon_is_not_answered_safe_for_the_horizon(client
     out = r.json()
     assert out["safe_horizon_s"] < 5.0, out
     assert out["status"] in ("relaxed", "stop"), out
+
+
+@pytest.mark.parametrize("ctype", ["application/json", "application/merge-patch+json"])
+@pytest.mark.parametrize("bad_id", [True, False, 1.0])
+def test_batch_ids_are_strings_or_integers_not_booleans(client, ctype, bad_id):
+    """JSON true/false are not numbers here (app/schemas.py): an id of true was taken as 1
+    (and so matched an agent with id 1); on the fast path and the router alike."""
+    body = {"agents": [dict(AGENT, id=bad_id), dict(AGENT, id=2, position=[3.0, 0.0])]}
+    r = client.post("/avoid/batch", content=json.dumps(body), headers={"content-type": ctype})
+    assert r.status_code == 422, r.text
+    assert "agents.0.id" in r.json()["detail"]
