@@ -17,7 +17,7 @@ import logging
 import secrets
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
+from typing import Any, get_args
 
 import orjson
 from fastapi import FastAPI, Request
@@ -34,7 +34,7 @@ from app.avoid import (
     prepare_json,
     stop_answer,
 )
-from app.schemas import format_errors
+from app.schemas import Method, format_errors
 from app.service.columnar import columns_router
 from app.service.jobs import JobRunner, JobStore
 from app.service.metrics import Metrics, RequestMetrics
@@ -259,8 +259,8 @@ class HeavyGate:
             code, body = await pool.run("process", cfg.builtin_budget_ms, decide_json, *args)
         except asyncio.TimeoutError:
             log.warning("selection ran past %s ms; answering stop", cfg.builtin_budget_ms)
-            dim = 3 if _dim3(raw) else 2
-            code, body = 200, stop_answer(dim, cfg.default_method,
+            dim, method = _stop_shape(raw, cfg.default_method)
+            code, body = 200, stop_answer(dim, method,
                                           f"time budget: no answer within {cfg.builtin_budget_ms} ms")  # fmt: skip
         if code == 0 or body is None:
             return False
@@ -307,12 +307,22 @@ def _is_json(scope: Any) -> bool:
     return True
 
 
-def _dim3(raw: bytes) -> bool:
-    """Whether a request's agent position has 3 components (for a stop answer only)."""
+def _stop_shape(raw: bytes, default_method: str) -> tuple[int, str]:
+    """A request's dimension (3 when its agent position has 3 components, else 2) and
+    method (the default when it names none), for a stop answer only."""
     try:
-        return len(json.loads(raw)["agent"]["position"]) == 3
-    except (ValueError, KeyError, TypeError):
-        return False
+        data = json.loads(raw)
+    except ValueError:
+        return 2, default_method
+    try:
+        dim = 3 if len(data["agent"]["position"]) == 3 else 2
+    except (KeyError, TypeError):
+        dim = 2
+    try:
+        method = data["options"]["method"]
+    except (KeyError, TypeError):
+        method = default_method
+    return dim, method if method in get_args(Method) else default_method
 
 
 class TokenGate:

@@ -71,3 +71,17 @@ def test_batch_ids_are_strings_or_integers_not_booleans(client, ctype, bad_id):
     r = client.post("/avoid/batch", content=json.dumps(body), headers={"content-type": ctype})
     assert r.status_code == 422, r.text
     assert "agents.0.id" in r.json()["detail"]
+
+
+def test_a_large_avoid_past_its_budget_answers_stop_in_the_requests_method(tmp_path):
+    """A body over inline_bytes is answered in a worker process; past the budget the stop
+    answer names the request's method (as the route's and the small path's do), not the
+    service default."""
+    cfg = Settings(data_dir=tmp_path, inline_bytes=0, solver_processes=1, builtin_budget_ms=1e-3)
+    agent = dict(AGENT, position=[0.0, 0.0, 0.0], velocity=[1.0, 0.0, 0.0],
+                 preferred_velocity=[1.0, 0.0, 0.0])  # fmt: skip
+    body = {"agent": agent, "options": {"method": "vo"}}
+    with TestClient(create_app(cfg)) as c:
+        out = c.post("/avoid", json=body).json()
+    assert out["status"] == "stop" and "time budget" in out["diagnostics"]["error"], out
+    assert out["method"] == "vo" and out["velocity"] == [0.0, 0.0, 0.0]
