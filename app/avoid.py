@@ -130,12 +130,11 @@ def _answer_builtin(req: AvoidRequest) -> dict[str, Any] | None:
     try:
         options = to_options(req.options)
         backend = registry.resolve(options.solver)
-        if options.method == "report" or backend is None or backend.name != "exact":
+        if backend is None or backend.name != "exact":
             return None
-        agent = agent_to_domain(req.agent)
-        if agent.turn_limited:
-            return None
-        sel = select_builtin(agent, req.neighbors, req.obstacles, options, t0)
+        # select_builtin hands over turn-limited agents and the report's method itself.
+        sel = select_builtin(agent_to_domain(req.agent), req.neighbors, req.obstacles, options,
+                             t0)  # fmt: skip
     except Exception:  # bad input or a defect: the general path answers and reports it
         return None
     return None if sel is None else sel.to_dict()

@@ -41,6 +41,17 @@ def left_of(ax, ay, bx, by, cx, cy):
     return _det(ax - cx, ay - cy, bx - ax, by - ay)
 
 
+@njit(inline="always")
+def _filed_edge(ent_pt, k, px, py):
+    """Entry k of the edge grid as (ax, ay, bx, by, left_of of the point p, ex, ey): the
+    edge's ends, which side of its line p is on, and its direction."""
+    ax = ent_pt[k, 0]
+    ay = ent_pt[k, 1]
+    bx = ent_pt[k, 2]
+    by = ent_pt[k, 3]
+    return ax, ay, bx, by, left_of(ax, ay, bx, by, px, py), bx - ax, by - ay
+
+
 @njit
 def dist_sq_point_segment(ax, ay, bx, by, cx, cy):
     """Squared distance from c to the segment a-b (RVO2's distSqPointLineSegment)."""
@@ -390,13 +401,7 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
             nc = 0
             for ix in range(ix0, ix1 + 1):
                 for k in range(cell_start[ix * NY + iy0], cell_start[ix * NY + iy1 + 1]):
-                    ax = ent_pt[k, 0]
-                    ay = ent_pt[k, 1]
-                    bx = ent_pt[k, 2]
-                    by = ent_pt[k, 3]
-                    lo = left_of(ax, ay, bx, by, px, py)
-                    ex = bx - ax
-                    ey = by - ay
+                    ax, ay, bx, by, lo, ex, ey = _filed_edge(ent_pt, k, px, py)
                     # A cheap superset of the tests below (no division, one branch):
                     # facing, and line and bounding box in range.
                     gx = max(min(ax, bx) - px, px - max(ax, bx), 0.0)
@@ -417,13 +422,7 @@ def neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid):
                     )
             for c in range(nc):
                 k = cand[c]
-                ax = ent_pt[k, 0]
-                ay = ent_pt[k, 1]
-                bx = ent_pt[k, 2]
-                by = ent_pt[k, 3]
-                lo = left_of(ax, ay, bx, by, px, py)
-                ex = bx - ax
-                ey = by - ay
+                ax, ay, bx, by, lo, ex, ey = _filed_edge(ent_pt, k, px, py)
                 # The tests of _query_tree, as it makes them.
                 if not (lo * lo / (ex * ex + ey * ey) < range_sq):
                     continue

@@ -633,10 +633,14 @@ class Scene:
             self._contacts = ShapeContacts(self)
         return self._contacts
 
-    def contact_times(self, P: Array, V: Array, radius: Array, horizon: float) -> Array:
+    def contact_times(
+        self, P: Array, V: Array, radius: Array, horizon: float,
+        touching: NDArray[np.bool_] | None = None,
+    ) -> Array:  # fmt: skip
         """Per agent, the first time [s] within ``horizon`` at which a ball of ``radius``
         (n,) at ``P`` (n, d) moving at ``V`` (n, d) touches a shape; inf when none does.
-        Bisection (to 2.5e-4 of the horizon) on the exact straight-motion check."""
+        Bisection (to 2.5e-4 of the horizon) on the exact straight-motion check.
+        ``touching``: :meth:`touching` of these agents when the caller has it already."""
         n = len(P)
         t = np.full(n, math.inf)
         if n == 0 or self.empty or not horizon > 0:
@@ -655,7 +659,8 @@ class Scene:
             facing = self.set2d.neighbor_counts(P, R, speed, float(horizon)) > 0
             rest = np.flatnonzero(~facing)
             if rest.size:
-                facing[rest[self.touching(P[rest], R[rest])]] = True
+                hit = touching[rest] if touching is not None else self.touching(P[rest], R[rest])
+                facing[rest[hit]] = True
             rows = rows[facing]
             if rows.size == 0:
                 return t

@@ -179,6 +179,7 @@ def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
     contact of each answer's straight motion with them; an ``optimal``/``grid`` answer
     that touches one before the obstacle horizon is only ``relaxed``."""
     assert batch.scene_pos is not None and batch.scene_radius is not None
+    touch = None
     if options.time_horizon <= options.obstacle_tau:
         # An answer that meets its shapes' rows is clear of them for the obstacle horizon
         # (each row excludes its edge's or face's whole truncated VO; shapes without rows
@@ -189,7 +190,8 @@ def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
             OK.rows_missed(batch.normals, batch.offsets, out.v, a, b, 1e-9, miss)
         # Not for an agent already touching a shape (RVO2's rows then only push it out,
         # and one inside a polygon has none): its answers are checked as well.
-        miss |= batch.scene.touching(batch.scene_pos, batch.scene_radius)
+        touch = batch.scene.touching(batch.scene_pos, batch.scene_radius)
+        miss |= touch
         rows = np.flatnonzero(miss)
         if rows.size == 0:
             return
@@ -198,7 +200,8 @@ def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
     v = out.v[rows]
     v[~np.all(np.isfinite(v), axis=1)] = 0.0
     t = batch.scene.contact_times(batch.scene_pos[rows], v, batch.scene_radius[rows],
-                                  options.time_horizon)  # fmt: skip
+                                  options.time_horizon,
+                                  None if touch is None else touch[rows])  # fmt: skip
     out.horizon[rows] = np.minimum(out.horizon[rows], t)
     short = rows[t < options.obstacle_tau * (1.0 - 1e-3)]
     claims = (out.status[short] == K.STATUS_OPTIMAL) | (out.status[short] == K.STATUS_GRID)
@@ -267,11 +270,9 @@ def verify(cs: ConstraintSet, v: Array | None, tol: float) -> str | None:
     return None
 
 
-def _active(
-    cs: ConstraintSet, v: Array, in_use: NDArray[np.bool_] | None = None
-) -> tuple[str, ...]:
-    """Labels of the rows (and balls) tight at ``v`` (:func:`solver._kernels.tight`, the
-    rule of both paths); ``in_use``: ``cs.active_rows`` if the caller has it already."""
+def _active(cs: ConstraintSet, v: Array) -> tuple[str, ...]:
+    """Labels of the rows in use (and balls) tight at ``v`` (:func:`solver._kernels.tight`,
+    the rule of both paths)."""
     b = cs.batch
     K_ = b.normals.shape[1]
     used = np.empty(K_, dtype=bool)
@@ -279,8 +280,6 @@ def _active(
     speed_at, accel_at = K.tight(b.normals[0], b.offsets[0], np.ascontiguousarray(v, dtype=float),
                                  b.ball_centers[0], b.ball_radii[0], int(b.n_balls[0]), ACTIVE_TOL,
                                  used, at)  # fmt: skip
-    if in_use is not None:
-        at &= in_use
     labels = [cs.labels[i] for i in np.flatnonzero(at).tolist()]
     if speed_at:
         labels.append("speed")
@@ -379,7 +378,7 @@ def select_velocity(
         return select_report(agent, neighbors, obstacles, opts, t0)
 
     backend: Backend | None = registry.resolve(opts.solver)
-    if backend is not None and backend.name == "exact" and not agent.turn_limited:
+    if backend is not None and backend.name == "exact":
         circles, shapes = split_obstacles(obstacles)
         if not shapes:
             answer = select_builtin(agent, neighbors, circles, opts, t0)
@@ -413,8 +412,7 @@ def select_velocity(
         diag["first_infeasible"] = cs.labels[fail]
     if bool(cs.batch.speed_raised[0]):
         diag["speed_limit_unreachable"] = SPEED_UNREACHABLE
-    in_use = cs.active_rows
-    active = _active(cs, v, in_use)
+    active = _active(cs, v)
     elapsed_us = (time.perf_counter() - t0) * 1e6
     return Selection(
         velocity=tuple(x + 0.0 for x in v.tolist()),  # + 0.0 turns -0.0 into 0.0
@@ -422,7 +420,7 @@ def select_velocity(
         solver=_solver_name(backend, bool(chain.answered_by[0])),
         method=opts.method,
         solve_time_us=elapsed_us,
-        n_constraints=int(np.count_nonzero(in_use)),
+        n_constraints=cs.n_constraints,
         safe_horizon_s=float(chain.safe_horizon[0]),
         active=active,
         min_time_to_collision=min_time_to_collision(cs.batch, 0, v),
