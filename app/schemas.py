@@ -589,7 +589,10 @@ class AvoidBatchResponse(BaseModel):
     method: str
     solve_time_us: float = Field(description="whole swarm: neighbours, constraints, solve")
     neighbor_us: float
-    build_us: float
+    build_us: float = Field(
+        description="constraint building timed on its own; 0 when the built-in solver "
+        "builds and solves block by block in one compiled call (then in solve_time_us)"
+    )
 
 
 class JobLinks(BaseModel):

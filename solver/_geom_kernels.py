@@ -292,27 +292,42 @@ def share(prio_i, prio_k, coop_k, explicit):
 @njit
 def neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, tau, dt,
                   out_N, out_b, row0, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha, vo_margin,
-                  vo0):  # fmt: skip
+                  vo0, first):  # fmt: skip
+    """:func:`_neighbor_rows` compiled once per dimension (the dimension a constant)."""
+    if pos.shape[1] == 2:
+        _neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, tau,
+                       dt, out_N, out_b, row0, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha,
+                       vo_margin, vo0, first, 2)  # fmt: skip
+    else:
+        _neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, tau,
+                       dt, out_N, out_b, row0, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha,
+                       vo_margin, vo0, first, 3)  # fmt: skip
+
+
+@njit(inline="always")
+def _neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, tau, dt,
+                   out_N, out_b, row0, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha, vo_margin,
+                   vo0, first, d):  # fmt: skip
     """Neighbour rows of agents 0..n-1 from indices into the same arrays: the one rule for
     shares, margins and ties, used by a single request (a swarm of the agent and its
     neighbours, row 0 only) and by the whole-swarm path alike.
 
     pos, vel, pref (m, d); radius, speed (speed limits), prio (m,); coop (m,) bool;
     margin: options.safety_margin or NaN (see :func:`pair_margin`); resp (n, J) explicit
-    shares (NaN: none); idx (n, J), -1 pads.
+    shares (NaN: none); idx (n, J), -1 pads; agent i is body ``first + i``.
     Writes rows row0.. of out_N/out_b and the exact VO data of the grid search and the
     safe-horizon test (vo_* from column vo0; vo_alpha is the share the row assumes: 1
     for the plain VO, which assumes the neighbour keeps its velocity).
     """
     n, J = idx.shape
-    d = pos.shape[1]
     inv_tau = 1.0 / tau
     inv_dt = 1.0 / dt
     for i in range(n):
-        tb = tiebreak(pref[i], d)
-        pi = vec(pos, i, d)
-        va = vec(vel, i, d)
-        vp = vec(pref, i, d)
+        g = first + i
+        tb = tiebreak(pref[g], d)
+        pi = vec(pos, g, d)
+        va = vec(vel, g, d)
+        vp = vec(pref, g, d)
         for j in range(J):
             r = row0 + j
             c = vo0 + j
@@ -328,9 +343,9 @@ def neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, res
                 vo_alpha[i, c] = 1.0
                 vo_margin[i, c] = 0.0
                 continue
-            m = pair_margin(margin, speed[i], speed[k], radius[i], radius[k], dt, d)
-            R = radius[i] + radius[k] + m
-            al = share(prio[i], prio[k], coop[k], resp[i, j])
+            m = pair_margin(margin, speed[g], speed[k], radius[g], radius[k], dt, d)
+            R = radius[g] + radius[k] + m
+            al = share(prio[g], prio[k], coop[k], resp[i, j])
             pk = vec(pos, k, d)
             p = (pk[0] - pi[0], pk[1] - pi[1], pk[2] - pi[2])
             vb = vec(vel, k, d)
@@ -348,21 +363,24 @@ def neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, res
 
 @njit
 def obstacle_rows(method, pos, vel, pref, radius, speed, margin, obs_pos, obs_radius, obs_valid,
-                  tau, dt, out_N, out_b, row0, vo_pos, vo_radius, vo_tau, vo_margin):  # fmt: skip
+                  tau, dt, out_N, out_b, row0, vo_pos, vo_radius, vo_tau, vo_margin,
+                  first):  # fmt: skip
     """Rows of static circles/spheres (all of the avoiding is the agent's): obs_pos (n, O, d),
-    obs_radius and obs_valid (n, O); the same tie-break as :func:`neighbor_rows`."""
+    obs_radius and obs_valid (n, O); the same tie-break as :func:`neighbor_rows` (agent i
+    is body ``first + i``)."""
     n, O, d = obs_pos.shape
     inv_tau = 1.0 / tau
     inv_dt = 1.0 / dt
     rest = (0.0, 0.0, 0.0)
     for i in range(n):
-        tb = tiebreak(pref[i], d)
-        va = vec(vel, i, d)
-        vp = vec(pref, i, d)
+        g = first + i
+        tb = tiebreak(pref[g], d)
+        va = vec(vel, g, d)
+        vp = vec(pref, g, d)
         for j in range(O):
             r = row0 + j
             for a in range(d):
-                vo_pos[i, j, a] = obs_pos[i, j, a] - pos[i, a]
+                vo_pos[i, j, a] = obs_pos[i, j, a] - pos[g, a]
             if not obs_valid[i, j]:
                 for a in range(d):
                     out_N[i, r, a] = 0.0
@@ -371,9 +389,9 @@ def obstacle_rows(method, pos, vel, pref, radius, speed, margin, obs_pos, obs_ra
                 vo_tau[i, j] = tau
                 vo_margin[i, j] = 0.0
                 continue
-            m = pair_margin(margin, speed[i], 0.0, radius[i], obs_radius[i, j], dt, d)
+            m = pair_margin(margin, speed[g], 0.0, radius[g], obs_radius[i, j], dt, d)
             vo_margin[i, j] = m
-            R = radius[i] + obs_radius[i, j] + m
+            R = radius[g] + obs_radius[i, j] + m
             p = (vo_pos[i, j, 0], vo_pos[i, j, 1], vo_pos[i, j, 2] if d == 3 else 0.0)
             off, nrm = _pair_row(method, d, p, va, vp, rest, R, 1.0, inv_tau, inv_dt, tb)
             out_b[i, r] = off
@@ -508,12 +526,38 @@ def safe_horizon(dim, v, va, P, V, RR, ALPHA, TAU, J, MARGIN, tau):
 
 
 @njit
+def batch_buffers(n, d, O, J):
+    """Uninitialised arrays of a batch of n agents (``d``-D, O circles/spheres, J
+    neighbour slots), in :func:`batch_arrays`'s order; :func:`fill_batch` fills them."""
+    K = (4 if d == 3 else 0) + O + J
+    i64 = np.int64
+    return (np.empty((n, K, d)), np.empty((n, K)), np.empty(n, dtype=i64),
+            np.empty(n, dtype=i64), np.empty(n, dtype=i64), np.empty((n, 2, d)),
+            np.empty((n, 2)), np.empty(n, dtype=i64), np.empty((n, d)), np.empty((n, d)),
+            np.empty((n, d)), np.empty((n, O + J, d)), np.empty((n, O + J, d)),
+            np.empty((n, O + J)), np.empty((n, O + J)), np.empty((n, O + J)),
+            np.empty(n, dtype=i64), np.empty((n, O + J)), np.empty(n, dtype=np.bool_))  # fmt: skip
+
+
+@njit
 def batch_arrays(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, obs_pos,
                  obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights):  # fmt: skip
     """Every array of a constraint batch (see :class:`solver.constraints.ConstraintBatch`)
     of the agents 0..n-1 (``idx`` (n, J)) among the bodies ``pos`` ... ``coop`` (m, ...):
     the one builder, for a swarm and for one request (a swarm of the agent and its
-    neighbours) alike.
+    neighbours) alike. The rules are :func:`fill_batch`'s."""
+    out = batch_buffers(idx.shape[0], pos.shape[1], obs_pos.shape[1], idx.shape[1])
+    fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+               obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights, 0)  # fmt: skip
+    return out
+
+
+@njit
+def fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+               obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights,
+               first):  # fmt: skip
+    """Write the first n = ``idx.shape[0]`` agents of :func:`batch_buffers` arrays ``out``
+    (every entry they use: buffers are reused).
 
     Rows ``[limits | obstacles | neighbours]``: the 3D limits (``limits`` = (vertical
     speed, altitude floor, altitude ceiling), NaN for none; floor and ceiling reached over
@@ -521,20 +565,17 @@ def batch_arrays(method, pos, vel, pref, radius, speed, margin, prio, coop, resp
     the neighbours (:func:`neighbor_rows`, horizon ``tau``). Balls: the speed ball and,
     with ``accel`` [m/s^2] (NaN for none), the velocities reachable within ``dt``; a
     vehicle too fast to get under its speed limit this step gets a speed ball that just
-    touches the reachable one (``speed_raised``). ``weights`` (d,) per axis."""
+    touches the reachable one (``speed_raised``). ``weights`` (d,) per axis. Agent i is
+    body ``first + i`` (a slice of a swarm: ``idx``, ``resp`` and ``obs_*`` are its rows).
+
+    An agent's row and slot counts stop after its last neighbour: the padding that
+    follows (fewer neighbours than J) holds nothing, and no solve reads it."""
+    (N, b, count, n_limits, n_hard, centers, radii, n_balls, W, P0, V0, vo_pos, vo_vel,
+     vo_radius, vo_tau, vo_alpha, vo_count, vo_margin, raised) = out  # fmt: skip
     n, J = idx.shape
     d = pos.shape[1]
     O = obs_pos.shape[1]
     L = 4 if d == 3 else 0
-    K = L + O + J
-    N = np.empty((n, K, d))
-    b = np.empty((n, K))
-    vo_pos = np.empty((n, O + J, d))
-    vo_vel = np.empty((n, O + J, d))
-    vo_radius = np.empty((n, O + J))
-    vo_tau = np.empty((n, O + J))
-    vo_alpha = np.empty((n, O + J))
-    vo_margin = np.empty((n, O + J))
     vz, alt_min, alt_max = limits
     for i in range(n):
         # Limit rows not in use are padding (N = 0, b = -1).
@@ -550,10 +591,10 @@ def batch_arrays(method, pos, vel, pref, radius, speed, margin, prio, coop, resp
                 b[i, 1] = -vz
             if not math.isnan(alt_min):
                 N[i, 2, 2] = 1.0
-                b[i, 2] = (alt_min - pos[i, 2]) / tau
+                b[i, 2] = (alt_min - pos[first + i, 2]) / tau
             if not math.isnan(alt_max):
                 N[i, 3, 2] = -1.0
-                b[i, 3] = -(alt_max - pos[i, 2]) / tau
+                b[i, 3] = -(alt_max - pos[first + i, 2]) / tau
         for j in range(O):
             for a in range(d):
                 vo_vel[i, j, a] = 0.0
@@ -561,39 +602,39 @@ def batch_arrays(method, pos, vel, pref, radius, speed, margin, prio, coop, resp
     if O:
         obstacle_rows(method, pos, vel, pref, radius, speed, margin, obs_pos, obs_radius,
                       obs_valid, obstacle_tau, dt, N, b, L, vo_pos, vo_radius, vo_tau,
-                      vo_margin)  # fmt: skip
+                      vo_margin, first)  # fmt: skip
     if J:
         neighbor_rows(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, tau,
                       dt, N, b, L + O, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha, vo_margin,
-                      O)  # fmt: skip
-    centers = np.zeros((n, 2, d))
-    radii = np.empty((n, 2))
-    n_balls = np.empty(n, dtype=np.int64)
-    raised = np.zeros(n, dtype=np.bool_)
-    W = np.empty((n, d))
-    P0 = np.empty((n, d))
-    V0 = np.empty((n, d))
+                      O, first)  # fmt: skip
     for i in range(n):
+        g = first + i
         for a in range(d):
             W[i, a] = weights[a]
-            P0[i, a] = pref[i, a]
-            V0[i, a] = vel[i, a]
-        radii[i, 0] = speed[i]
-        radii[i, 1] = speed[i]
+            P0[i, a] = pref[g, a]
+            V0[i, a] = vel[g, a]
+            centers[i, 0, a] = 0.0
+            centers[i, 1, a] = 0.0
+        radii[i, 0] = speed[g]
+        radii[i, 1] = speed[g]
         n_balls[i] = 1
+        raised[i] = False
+        n_limits[i] = L
+        n_hard[i] = L + O
         if not math.isnan(accel):
             dv = accel * dt
             s2 = 0.0
             for a in range(d):
-                centers[i, 1, a] = vel[i, a]
-                s2 += vel[i, a] * vel[i, a]
+                centers[i, 1, a] = vel[g, a]
+                s2 += vel[g, a] * vel[g, a]
             radii[i, 1] = dv
             n_balls[i] = 2
             reach = math.sqrt(s2) - dv
-            if reach > speed[i]:
+            if reach > speed[g]:
                 raised[i] = True
                 radii[i, 0] = reach * (1.0 + 1e-12) + 1e-12
-    count = np.full(n, K, dtype=np.int64)
-    return (N, b, count, np.full(n, L, dtype=np.int64), np.full(n, L + O, dtype=np.int64),
-            centers, radii, n_balls, W, P0, V0, vo_pos, vo_vel, vo_radius, vo_tau, vo_alpha,
-            np.full(n, O + J, dtype=np.int64), vo_margin, raised)  # fmt: skip
+        used = J
+        while used > 0 and idx[i, used - 1] < 0:
+            used -= 1
+        count[i] = L + O + used
+        vo_count[i] = O + used

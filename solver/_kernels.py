@@ -33,6 +33,8 @@ import numpy as np
 from ._geom_kernels import (
     _pair_row,
     batch_arrays,
+    batch_buffers,
+    fill_batch,
     min_time_to_contact,
     safe_horizon,
     tiebreak,
@@ -40,7 +42,7 @@ from ._geom_kernels import (
     vec1,
     vo_hit,
 )
-from ._jit import njit
+from ._jit import njit, prange
 
 EPS = 1e-10  # feasibility tolerance of a half-space [m/s]
 EPS_PAR = 1e-12  # squared sine under which two directions count as parallel
@@ -818,14 +820,32 @@ def solve_batch(dim, qp_all, balls_all, goal_all, vo_all, opt, out):
     answer is replaced by braking when braking stays clear for longer. With force_grid
     the grid search runs first (the ``grid`` backend).
     """
-    n = qp_all.N.shape[0]
-    K = qp_all.N.shape[1]
+    chain_rows(
+        dim, qp_all, balls_all, goal_all, vo_all, opt, out, chain_buffers(qp_all.N.shape[1], dim)
+    )
+
+
+@njit
+def chain_buffers(K, dim):
+    """Scratch of :func:`chain_rows` for agents of up to K rows."""
     ws, rs = scratch(K, dim)
-    cand = np.empty(dim)
-    v = np.empty(dim)
-    vb = np.empty(dim)
-    N2 = np.empty((K, dim))
-    b2 = np.empty(K)
+    return ws, rs, np.empty(dim), np.empty(dim), np.empty(dim), np.empty((K, dim)), np.empty(K)
+
+
+@njit
+def chain_rows(dim, qp_all, balls_all, goal_all, vo_all, opt, out, work):
+    """:func:`solve_batch` with its scratch (:func:`chain_buffers`) given; compiled once
+    per dimension (the dimension a constant)."""
+    if dim == 2:
+        _chain_rows(2, qp_all, balls_all, goal_all, vo_all, opt, out, work)
+    else:
+        _chain_rows(3, qp_all, balls_all, goal_all, vo_all, opt, out, work)
+
+
+@njit(inline="always")
+def _chain_rows(dim, qp_all, balls_all, goal_all, vo_all, opt, out, work):
+    n = qp_all.N.shape[0]
+    ws, rs, cand, v, vb, N2, b2 = work
     for i in range(n):
         qp, balls, goal, vo = _agent(i, qp_all, balls_all, goal_all, vo_all)
         k = qp.count
@@ -892,6 +912,48 @@ def solve_batch(dim, qp_all, balls_all, goal_all, vo_all, opt, out):
         out.horizon[i] = h
         for a in range(dim):
             out.v[i, a] = v[a]
+
+
+#: Agents per block of the whole-swarm selection: a block's constraint arrays stay in
+#: cache between building and solving.
+SELECT_BLOCK = 256
+
+
+def _select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, obs_pos,
+                  obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights, opt, out,
+                  tasks):  # fmt: skip
+    """A whole swarm's selection in one call, block by block: each block's arrays by
+    :func:`fill_batch` (:func:`batch_arrays`'s arguments), then the chain on them
+    (:func:`chain_rows`), into ``out`` (a :class:`ChainOut` of the swarm). ``tasks``
+    runs of consecutive blocks share the work out (one set of buffers each); blocks are
+    independent, so the answer is the same for any number of tasks and threads."""
+    n, J = idx.shape
+    d = pos.shape[1]
+    O = obs_pos.shape[1]
+    B = SELECT_BLOCK
+    blocks = (n + B - 1) // B
+    tasks = max(1, min(tasks, blocks))
+    for t in prange(tasks):
+        bufs = batch_buffers(B, d, O, J)
+        work = chain_buffers(bufs[0].shape[1], d)
+        for c in range(t * blocks // tasks, (t + 1) * blocks // tasks):
+            lo = c * B
+            hi = min(n, lo + B)
+            m = hi - lo
+            fill_batch(bufs, method, pos, vel, pref, radius, speed, margin, prio, coop,
+                       resp[lo:hi], idx[lo:hi], obs_pos[lo:hi], obs_radius[lo:hi],
+                       obs_valid[lo:hi], limits, tau, obstacle_tau, dt, accel, weights, lo)  # fmt: skip
+            N, b, count, nlim, nhard, C, R, nb, W, P0, V0, P, V, RR, TAU, ALPHA, vc, MG, _ = bufs
+            chain_rows(d, QPArrays(N[:m], b[:m], count[:m], nlim[:m], nhard[:m]),
+                       BallArrays(C[:m], R[:m], nb[:m]), GoalArrays(W[:m], P0[:m], V0[:m]),
+                       VOArrays(P[:m], V[:m], RR[:m], TAU[:m], ALPHA[:m], vc[:m], MG[:m]), opt,
+                       ChainOut(out.v[lo:hi], out.status[lo:hi], out.fail[lo:hi],
+                                out.horizon[lo:hi]), work)  # fmt: skip
+
+
+#: The same kernel on one thread and over all of numba's threads (one answer).
+select_batch = njit(_select_batch)
+select_batch_parallel = njit(parallel=True)(_select_batch)
 
 
 @njit

@@ -189,13 +189,38 @@ def build_batch(
     ``nbr_resp`` (n, J): explicit shares of the avoiding, NaN where none. Obstacles:
     ``obs_*`` (n, O, d) or (n, O).
     """
+    args = batch_args(options, position=position, velocity=velocity, preferred=preferred,
+                      radius=radius, max_speed=max_speed, priority=priority,
+                      cooperative=cooperative, nbr_index=nbr_index, obs_pos=obs_pos,
+                      obs_radius=obs_radius, obs_valid=obs_valid, nbr_resp=nbr_resp)  # fmt: skip
+    return batch_of(np.shape(position)[1], int(np.shape(obs_pos)[1]), batch_arrays(*args))
+
+
+def batch_args(
+    options: Options,
+    *,
+    position: Array,
+    velocity: Array,
+    preferred: Array,
+    radius: Array,
+    max_speed: Array,
+    priority: Array,
+    cooperative: NDArray[np.bool_],
+    nbr_index: NDArray[np.int64],
+    obs_pos: Array,
+    obs_radius: Array,
+    obs_valid: NDArray[np.bool_],
+    nbr_resp: Array | None = None,
+) -> tuple[Any, ...]:
+    """The arguments of :func:`solver._geom_kernels.batch_arrays` for :func:`build_batch`'s
+    (the compiled whole-swarm selection takes the same ones)."""
     if options.method not in ("orca", "vo", "rvo"):
         raise ValueError(f"options.method: {options.method!r} has no half-space form")
     d = np.shape(position)[1]
     if options.weights and len(options.weights) != d:
         raise ValueError(f"options.weights: has {len(options.weights)} components, problem is {d}D")
     n, J = np.shape(nbr_index)
-    arrays = batch_arrays(
+    return (
         METHOD_CODE[options.method], np.ascontiguousarray(position, dtype=float),
         np.ascontiguousarray(velocity, dtype=float), np.ascontiguousarray(preferred, dtype=float),
         np.ascontiguousarray(radius, dtype=float), np.ascontiguousarray(max_speed, dtype=float),
@@ -209,7 +234,6 @@ def build_batch(
         options.time_horizon, options.obstacle_tau, options.time_step, _nan_if_none(options.max_acceleration),
         weight_vector(options, d),
     )  # fmt: skip
-    return batch_of(d, int(np.shape(obs_pos)[1]), arrays)
 
 
 def limit_values(options: Options) -> tuple[float, float, float]:

@@ -224,10 +224,10 @@ def parallel_for(n: int) -> bool:
     """Whether a per-agent kernel over n agents runs on all of numba's threads: from
     ``PARALLEL_MIN_AGENTS`` agents up, when more than one thread is allowed
     (``NUMBA_NUM_THREADS`` / :func:`numba.set_num_threads`). Either way, the same answer."""
-    return n >= PARALLEL_MIN_AGENTS and NUMBA_AVAILABLE and _threads() > 1
+    return n >= PARALLEL_MIN_AGENTS and NUMBA_AVAILABLE and threads() > 1
 
 
-def _threads() -> int:
+def threads() -> int:
     import numba
 
     return int(numba.get_num_threads())

@@ -50,6 +50,7 @@ from .constraints import (
     METHOD_CODE,
     ConstraintBatch,
     ConstraintSet,
+    batch_args,
     body_table,
     build_batch,
     build_constraints,
@@ -60,7 +61,7 @@ from .constraints import (
     unit_ball_grid,
     weight_vector,
 )
-from .neighbors import find_neighbors
+from .neighbors import find_neighbors, parallel_for, threads
 from .obstacles import add_scene_rows, as_scene, split_obstacles
 from .reachable import TurnLimits, limits_from, select_reachable
 from .types import STATUS_BY_CODE, Agent, Neighbor, Obstacle, Options, Selection
@@ -685,10 +686,25 @@ def select_velocities(
         return SwarmSelection(v, codes, np.zeros(n, dtype=np.int64), idx, (t1 - t0) * 1e6, 0.0,
                               (t2 - t1) * 1e6, horizon, ("report",) * n)  # fmt: skip
 
-    batch = swarm_batch(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
-    batch = add_scene_rows(batch, P, V, Rr, S, as_scene(shapes, d), opts)  # solver/obstacles.py
-    t2 = time.perf_counter()
+    scene = as_scene(shapes, d)
     backend = registry.resolve(opts.solver)
+    if scene is None and not limited.size and (backend is None or backend.name == "exact"):
+        # The built-in chain alone: one compiled call builds and solves block by block.
+        kw = swarm_args(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
+        out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
+                         np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
+        par = parallel_for(n)
+        kernel = K.select_batch_parallel if par else K.select_batch
+        kernel(*batch_args(opts, **kw), _chain_options(opts, d, backend is None), out,
+               threads() if par else 1)  # fmt: skip
+        if np.isfinite(out.v).all():  # else the general path below brakes where needed
+            t3 = time.perf_counter()
+            return SwarmSelection(out.v, out.status, out.fail, idx, (t1 - t0) * 1e6, 0.0,
+                                  (t3 - t1) * 1e6, out.horizon,
+                                  (_solver_name(backend, False),) * n)  # fmt: skip
+    batch = swarm_batch(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
+    batch = add_scene_rows(batch, P, V, Rr, S, scene, opts)  # solver/obstacles.py
+    t2 = time.perf_counter()
     chain = run_chain(batch, opts, backend, force_grid=backend is None)
     if chain.answered_by.any():
         names_l = [_solver_name(backend, bool(a)) for a in chain.answered_by]
@@ -727,6 +743,25 @@ def swarm_batch(
     """Constraints of every agent of a swarm from its neighbour indices; with
     ``neighbor_states`` (see :func:`select_velocities`) each neighbour slot is a body of
     its own, at its perceived state."""
+    return build_batch(opts, **swarm_args(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts,
+                                          neighbor_states))  # fmt: skip
+
+
+def swarm_args(
+    P: Array,
+    V: Array,
+    VP: Array,
+    Rr: Array,
+    S: Array,
+    prio: Array,
+    coop: NDArray[np.bool_],
+    idx: NDArray[np.int64],
+    OP: Array,
+    OR: Array,
+    opts: Options,
+    neighbor_states: tuple[Array, Array, Array] | None = None,
+) -> dict[str, Any]:
+    """:func:`swarm_batch`'s bodies and obstacles, as :func:`build_batch`'s keywords."""
     n, d = P.shape
     O = OP.shape[0]
     bodies = (P, V, VP, Rr, S, prio, coop, idx)
@@ -750,17 +785,16 @@ def swarm_batch(
         obs_valid = gap <= (opts.obstacle_tau * S + Rr)[:, None]
     else:
         obs_valid = np.zeros((n, 0), dtype=bool)
-    return build_batch(
-        opts,
-        position=bodies[0],
-        velocity=bodies[1],
-        preferred=bodies[2],
-        radius=bodies[3],
-        max_speed=bodies[4],
-        priority=bodies[5],
-        cooperative=bodies[6],
-        nbr_index=bodies[7],
-        obs_pos=np.broadcast_to(OP, (n, O, d)) if O else np.empty((n, 0, d)),
-        obs_radius=np.broadcast_to(OR, (n, O)) if O else np.empty((n, 0)),
-        obs_valid=obs_valid,
-    )
+    return {
+        "position": bodies[0],
+        "velocity": bodies[1],
+        "preferred": bodies[2],
+        "radius": bodies[3],
+        "max_speed": bodies[4],
+        "priority": bodies[5],
+        "cooperative": bodies[6],
+        "nbr_index": bodies[7],
+        "obs_pos": np.broadcast_to(OP, (n, O, d)) if O else np.empty((n, 0, d)),
+        "obs_radius": np.broadcast_to(OR, (n, O)) if O else np.empty((n, 0)),
+        "obs_valid": obs_valid,
+    }

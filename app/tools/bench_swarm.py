@@ -408,7 +408,8 @@ def markdown(result: dict[str, Any]) -> str:
     names = list(result["rows"][0]["swarmvo_phases_us"]) if result["rows"] else []
     md += ["", "Phases (µs per agent-step, CPU; each phase's share of the step's wall time "
            "applied to the CPU time): `index` builds the step's spatial index, `neighbors` "
-           "queries it, `rows` builds the constraints, `solve` runs the selection chain, "
+           "queries it, `select` builds the constraints and runs the selection chain (block "
+           "by block, in one compiled call), "
            "`collisions` is the continuous check, `other` the rest (preferred velocities, "
            "dynamics).", "",
            "| scenario | cores | " + " | ".join(names) + " |",

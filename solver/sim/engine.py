@@ -42,7 +42,7 @@ from .sensing import Sensing, SensingConfig
 Array = NDArray[np.float64]
 
 #: The phases of a step timed in ``SimResult.extra["phase_s"]`` (seconds over the run).
-PHASES = ("index", "neighbors", "rows", "solve", "collisions", "other")
+PHASES = ("index", "neighbors", "select", "collisions", "other")
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,8 +244,9 @@ def simulate(
     last_or_none = last if last is not None else np.zeros(0, dtype=np.int64)
     all_coop = bool(spec.cooperative.all())
     coop_col = spec.cooperative[:, None]
-    # Seconds per phase over the run: index build, neighbour query, row build, solve,
-    # collision check, the rest of the step (preferred velocities, dynamics).
+    # Seconds per phase over the run: index build, neighbour query, selection (rows and
+    # the chain: the compiled swarm path builds and solves block by block), collision
+    # check, the rest of the step (preferred velocities, dynamics).
     phase = np.zeros(len(PHASES))
     if any_goal and arrived(pos).all():
         makespan = 0.0
@@ -316,7 +317,7 @@ def simulate(
             near = np.linalg.norm(target() - pos, axis=1) <= spec.goal_tolerance
             cur = np.where(near & (cur < last), cur + 1, cur)
         t7 = time.perf_counter()
-        phase += (t1 - t0, t2 - t1, sel.build_us * 1e-6, sel.solve_us * 1e-6, t6 - t5,
+        phase += (t1 - t0, t2 - t1, (sel.build_us + sel.solve_us) * 1e-6, t6 - t5,
                   (t3 - t2) + (t4 - t3 - (sel.build_us + sel.solve_us) * 1e-6) + (t5 - t4) + (t7 - t6))  # fmt: skip
         step_ms.append((time.perf_counter() - t0) * 1e3)
         if recorder is not None:

@@ -91,7 +91,7 @@ def test_bench_swarm_compares_with_rvo2_the_way_a_user_types_it(tmp_path):
     res = json.loads((tmp_path / "swarm.json").read_text())
     (row,) = res["rows"]
     assert row["scenario"] == "circle-250" and row["swarmvo_steps"] == row["pyrvo_steps"] == 20
-    assert row["ratio_cpu"] > 0 and set(row["swarmvo_phases_us"]) >= {"neighbors", "solve"}
+    assert row["ratio_cpu"] > 0 and set(row["swarmvo_phases_us"]) >= {"neighbors", "select"}
     assert "pyrvo" in (tmp_path / "swarm.md").read_text()
     bad = subprocess.run([*cmd[:5], "--scenario", "circle-7"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--scenario: unknown 'circle-7'" in bad.stderr

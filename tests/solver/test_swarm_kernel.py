@@ -1,0 +1,100 @@
+"""The compiled whole-swarm selection (one call, block by block) against the general path
+(the batch's arrays, then the chain), and against itself on any number of tasks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from solver import _kernels as K
+from solver.backends import registry
+from solver.constraints import batch_args
+from solver.neighbors import find_neighbors
+from solver.select import _chain_options, run_chain, select_velocities, swarm_args, swarm_batch
+from solver.types import Options
+
+
+def _swarm(n: int, d: int, seed: int, obstacles: int = 0):
+    rng = np.random.default_rng(seed)
+    side = 4.0 * max(n, 1) ** (1.0 / d)  # crowded: many agents need a fallback
+    P = rng.uniform(0.0, side, (n, d))
+    V = rng.normal(0.0, 1.0, (n, d))
+    VP = rng.normal(0.0, 1.5, (n, d))
+    R = rng.uniform(0.3, 0.8, n)
+    S = rng.uniform(1.0, 3.0, n)
+    prio = rng.uniform(0.5, 2.0, n)
+    coop = rng.random(n) > 0.1
+    OP = rng.uniform(0.0, side, (obstacles, d))
+    OR = rng.uniform(0.5, 2.0, obstacles)
+    return P, V, VP, R, S, prio, coop, OP, OR
+
+
+OPTIONS = [
+    Options(),
+    Options(
+        method="rvo",
+        max_acceleration=3.0,
+        time_step=0.2,
+        fallback=("shorten", "grid", "relaxed", "brake"),
+    ),
+    Options(method="vo", safety_margin=0.05, max_neighbors=4, fallback=("relaxed",)),
+    Options(solver="grid", max_vertical_speed=0.5, altitude_min=1.0, altitude_max=30.0),
+]
+
+
+@pytest.mark.parametrize("n", [1, 3, K.SELECT_BLOCK, K.SELECT_BLOCK + 1, 2 * K.SELECT_BLOCK + 37])
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("k", range(len(OPTIONS)))
+def test_one_call_equals_the_general_path(n, d, k):
+    opts = OPTIONS[k]
+    if d == 2 and opts.max_vertical_speed is not None:
+        opts = Options(solver="grid")
+    P, V, VP, R, S, prio, coop, OP, OR = _swarm(n, d, seed=100 * n + 10 * d + k, obstacles=3)
+    idx = find_neighbors(P, opts.neighbor_distance, opts.max_neighbors)
+    fast = select_velocities(P, V, VP, R, S, priorities=prio, cooperative=coop, obstacles=OP,
+                             obstacle_radii=OR, options=opts, neighbors=idx)  # fmt: skip
+    backend = registry.resolve(opts.solver)
+    batch = swarm_batch(P, V, VP, R, S, prio, coop, idx, OP, OR, opts)
+    ref = run_chain(batch, opts, backend, force_grid=backend is None)
+    assert fast.build_us == 0.0  # the one-call path answered
+    np.testing.assert_array_equal(fast.velocities, ref.velocities)
+    np.testing.assert_array_equal(fast.status, ref.status)
+    np.testing.assert_array_equal(fast.fail_row, ref.fail_row)
+    np.testing.assert_array_equal(fast.safe_horizon, ref.safe_horizon)
+    if n > 20:
+        assert len(set(fast.status.tolist())) > 1  # the scene exercises a fallback
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_any_number_of_tasks_gives_the_same_answer(d):
+    n = 5 * K.SELECT_BLOCK + 3
+    opts = Options(max_acceleration=4.0)
+    P, V, VP, R, S, prio, coop, OP, OR = _swarm(n, d, seed=7, obstacles=2)
+    idx = find_neighbors(P, opts.neighbor_distance, opts.max_neighbors)
+    args = batch_args(opts, **swarm_args(P, V, VP, R, S, prio, coop, idx, OP, OR, opts))
+    outs = []
+    for kernel, tasks in ((K.select_batch, 1), (K.select_batch_parallel, 1),
+                          (K.select_batch_parallel, 2), (K.select_batch_parallel, 4),
+                          (K.select_batch, 3)):  # fmt: skip
+        out = K.ChainOut(
+            np.full((n, d), np.nan), np.full(n, -9), np.full(n, -9), np.full(n, np.nan)
+        )
+        kernel(*args, _chain_options(opts, d, False), out, tasks)
+        outs.append(out)
+    assert np.isfinite(outs[0].v).all() and (outs[0].status >= 0).all()
+    for out in outs[1:]:
+        for a, b in zip(outs[0], out, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_padding_after_the_last_neighbour_is_not_counted():
+    # An agent with 2 neighbours among 10 slots has 2 rows; one with none has 0.
+    P = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0], [500.0, 500.0]])
+    V = np.zeros_like(P)
+    opts = Options(max_neighbors=10)
+    idx = find_neighbors(P, opts.neighbor_distance, opts.max_neighbors)
+    batch = swarm_batch(P, V, V + 1.0, np.full(4, 0.5), np.full(4, 2.0), np.ones(4),
+                        np.ones(4, dtype=bool), idx, np.zeros((0, 2)), np.zeros(0), opts)  # fmt: skip
+    assert batch.normals.shape[1] == 3
+    assert batch.count.tolist() == [2, 2, 2, 0]
+    assert batch.vo_count.tolist() == [2, 2, 2, 0]
