@@ -927,6 +927,144 @@ def polygon_contacts(P, V, dt, radius, verts, v_start, closed, agent_idx, poly_i
         out_ratio[k] = math.sqrt(best) / radius[i]
 
 
+@njit
+def solid_cells(lo, hi, solid, x0, y0, h, NX, NY, cap):
+    """Per cell of the edge grid (:func:`build_grid`'s origin, cell size and shape), the
+    solid (closed, >= 3 vertices) polygons whose bounding box ``lo``/``hi`` (Q, 2) reaches
+    it: polygons ids[start[c]:start[c + 1]] of cell c. More than ``cap`` entries in all
+    (many large overlapping polygons): one list of every solid polygon instead, for every
+    cell (``start`` then has 2 entries)."""
+    Q = solid.shape[0]
+    cells = NX * NY
+    total = 0
+    for q in range(Q):
+        if solid[q]:
+            jx0 = min(max(_cell((lo[q, 0] - x0) / h, NX), 0), NX - 1)
+            jx1 = min(max(_cell((hi[q, 0] - x0) / h, NX), 0), NX - 1)
+            jy0 = min(max(_cell((lo[q, 1] - y0) / h, NY), 0), NY - 1)
+            jy1 = min(max(_cell((hi[q, 1] - y0) / h, NY), 0), NY - 1)
+            total += (jx1 - jx0 + 1) * (jy1 - jy0 + 1)
+    if total > cap:
+        ids = np.empty(Q, dtype=np.int64)
+        k = 0
+        for q in range(Q):
+            if solid[q]:
+                ids[k] = q
+                k += 1
+        start = np.zeros(2, dtype=np.int64)
+        start[1] = k
+        return start, ids[:k]
+    start = np.zeros(cells + 1, dtype=np.int64)
+    ids = np.empty(total, dtype=np.int64)
+    for fill in range(2):
+        for q in range(Q):
+            if not solid[q]:
+                continue
+            jx0 = min(max(_cell((lo[q, 0] - x0) / h, NX), 0), NX - 1)
+            jx1 = min(max(_cell((hi[q, 0] - x0) / h, NX), 0), NX - 1)
+            jy0 = min(max(_cell((lo[q, 1] - y0) / h, NY), 0), NY - 1)
+            jy1 = min(max(_cell((hi[q, 1] - y0) / h, NY), 0), NY - 1)
+            for ix in range(jx0, jx1 + 1):
+                for iy in range(jy0, jy1 + 1):
+                    c = ix * NY + iy
+                    if fill == 0:
+                        start[c + 1] += 1
+                    else:
+                        ids[start[c]] = q
+                        start[c] += 1
+        if fill == 0:
+            for c in range(cells):
+                start[c + 1] += start[c]
+        else:  # start[c] moved to where cell c's list ends: shift back
+            for c in range(cells, 0, -1):
+                start[c] = start[c - 1]
+            start[0] = 0
+    return start, ids
+
+
+@njit
+def polygon_touching(P, radius, grid, owner, lo, hi, cell_start_q, cell_q, out):
+    """out[i]: whether the disc of ``radius[i]`` at P[i] touches a polygon edge (distance
+    < radius (1 - 1e-9), open polylines included) or lies inside a solid polygon -- the
+    answer of :class:`solver.obstacles.ShapeContacts` at zero velocity (``gap / radius <
+    1 - 1e-9``; a radius that is not positive and finite, or a position that is not
+    finite, touches nothing).
+
+    ``grid``: :meth:`solver.obstacles.ObstacleSet2D.kernel_args`'s (any cell size: the
+    cells covering [P - r, P + r] are visited). ``owner`` (m,): the polygon of each edge;
+    ``lo``/``hi`` (Q, 2): polygons' bounding boxes; ``cell_start_q``/``cell_q``:
+    :func:`solid_cells` of the same grid. Inside: an even-odd ray cast to +x with
+    :func:`point_in_polygon`'s crossing rule, per polygon whose box holds the point (so
+    that overlapping polygons do not cancel), over that polygon's edges filed in the
+    agent's row of cells from its column to the box's last, each taken once (in its first
+    column, or the agent's column if it starts left of it)."""
+    grid_f, grid_i, cell_start, ent_id, ent_pt, ring, ent_code = grid
+    x0 = grid_f[0]
+    y0 = grid_f[1]
+    h = grid_f[2]
+    NX = grid_i[0]
+    NY = grid_i[1]
+    shared = cell_start_q.shape[0] == 2
+    for a in range(P.shape[0]):
+        out[a] = False
+        px = P[a, 0]
+        py = P[a, 1]
+        r = radius[a]
+        if not (NX > 0 and r > 0.0 and math.isfinite(r) and math.isfinite(px)
+                and math.isfinite(py)):  # fmt: skip
+            continue
+        lim = r * (1.0 - 1e-9)
+        lim_sq = lim * lim
+        reach = r * (1.0 + 1e-9) + grid_f[3]
+        fx = _cell((px - x0) / h, NX)
+        fy = _cell((py - y0) / h, NY)
+        in_grid = 0 <= fx < NX and 0 <= fy < NY
+        hit = False
+        # 1. An edge within the radius (none when no edge is filed within ring cells).
+        if not (in_grid and (ring[fx * NY + fy] - 2) * h > reach):
+            ix0 = max(_cell((px - reach - x0) / h, NX), 0)
+            ix1 = min(_cell((px + reach - x0) / h, NX), NX - 1)
+            iy0 = max(_cell((py - reach - y0) / h, NY), 0)
+            iy1 = min(_cell((py + reach - y0) / h, NY), NY - 1)
+            if iy1 >= iy0:
+                for ix in range(ix0, ix1 + 1):
+                    for k in range(cell_start[ix * NY + iy0], cell_start[ix * NY + iy1 + 1]):
+                        d = dist_sq_point_segment(ent_pt[k, 0], ent_pt[k, 1], ent_pt[k, 2],
+                                                  ent_pt[k, 3], px, py)  # fmt: skip
+                        if d < lim_sq:
+                            hit = True
+                            break
+                    if hit:
+                        break
+        # 2. Inside a solid polygon (the grid covers every polygon's box).
+        if not hit and in_grid:
+            c = 0 if shared else fx * NY + fy
+            for j in range(cell_start_q[c], cell_start_q[c + 1]):
+                q = cell_q[j]
+                if not (lo[q, 0] <= px <= hi[q, 0] and lo[q, 1] <= py <= hi[q, 1]):
+                    continue
+                last = min(_cell((hi[q, 0] - x0) / h, NX), NX - 1)
+                odd = False
+                for ix in range(fx, last + 1):
+                    cc = ix * NY + fy
+                    for k in range(cell_start[cc], cell_start[cc + 1]):
+                        if owner[ent_id[k]] != q or (ix != fx and (ent_code[k] & 2) == 0):
+                            continue
+                        ax = ent_pt[k, 0]
+                        ay = ent_pt[k, 1]
+                        bx = ent_pt[k, 2]
+                        by = ent_pt[k, 3]
+                        # point_in_polygon's test of the edge a -> b (its j -> i).
+                        if (by > py) != (ay > py):
+                            xc = bx + (py - by) * (ax - bx) / (ay - by)
+                            if px < xc:
+                                odd = not odd
+                if odd:
+                    hit = True
+                    break
+        out[a] = hit
+
+
 # ------------------------------------------------------- RVO2's obstacle tree building
 
 

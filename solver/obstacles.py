@@ -271,12 +271,21 @@ class ObstacleSet2D:
         self._scale = 1.0
         self._extent: tuple[Array, Array] | None = None
         self._grids: dict[float, tuple[Any, ...]] = {}
+        # Per vertex (edge) the polygon (add call) it belongs to; per polygon whether it is
+        # solid (closed, >= 3 vertices: a point can be inside it) and its bounding box.
+        self._owner: list[int] = []
+        self._solid: list[bool] = []
+        self.owner = np.zeros(0, dtype=np.int64)
+        self.solid = np.zeros(0, dtype=np.bool_)
+        self.box_lo = np.zeros((0, 2))
+        self.box_hi = np.zeros((0, 2))
+        self._solid_cells: dict[float, tuple[IntArray, IntArray]] = {}
 
     @classmethod
     def from_polygons(cls, polygons: Iterable[Polygon]) -> ObstacleSet2D:
         out = cls()
         for p in polygons:
-            out.add(p.ring())
+            out.add(p.ring(), solid=p.closed and len(p.vertices) > 2)
         out.process()
         return out
 
@@ -288,8 +297,10 @@ class ObstacleSet2D:
     def num_edges(self) -> int:
         return len(self._point)
 
-    def add(self, vertices: Sequence[Sequence[float]]) -> int:
-        """Add one polygon's vertex loop; returns its first vertex id (RVO2's addObstacle)."""
+    def add(self, vertices: Sequence[Sequence[float]], solid: bool | None = None) -> int:
+        """Add one polygon's vertex loop; returns its first vertex id (RVO2's addObstacle).
+        ``solid``: whether a point can be inside it (default: 3 vertices or more, as RVO2
+        takes them; an open polyline's there-and-back ring is not)."""
         pts = [vector(v, f"vertices[{i}]", 2) for i, v in enumerate(vertices)]
         if len(pts) < 2:
             raise ValueError("vertices: an obstacle needs at least 2 vertices")
@@ -297,6 +308,8 @@ class ObstacleSet2D:
             raise ValueError(f"vertices: at most {MAX_EDGES} obstacle vertices in a scene")
         first = len(self._point)
         m = len(pts)
+        self._owner.extend([len(self._solid)] * m)
+        self._solid.append(bool(m >= 3 if solid is None else solid))
         for i, p in enumerate(pts):
             q = pts[(i + 1) % m]
             ex, ey = q[0] - p[0], q[1] - p[1]
@@ -340,6 +353,13 @@ class ObstacleSet2D:
         self._links = (parent, depth, node_of, slack)
         self._extent = (self.point.min(axis=0), self.point.max(axis=0)) if m else None
         self._grids = {}
+        self.owner = np.asarray(self._owner, dtype=np.int64)
+        self.solid = np.asarray(self._solid, dtype=np.bool_)
+        self.box_lo = np.full((len(self._solid), 2), np.inf)
+        self.box_hi = np.full((len(self._solid), 2), -np.inf)
+        np.minimum.at(self.box_lo, self.owner, self.point)
+        np.maximum.at(self.box_hi, self.owner, self.point)
+        self._solid_cells = {}
         self.processed = True
 
     def _build(self, ids: list[int], nodes: list[list[int]]) -> int:
@@ -377,6 +397,7 @@ class ObstacleSet2D:
                 self._next.append(j2)
                 self._convex.append(True)
                 self._unit.append(self._unit[j1])
+                self._owner.append(self._owner[j1])
                 self._next[j1] = new
                 self._prev[j2] = new
                 pt[new] = p
@@ -445,6 +466,34 @@ class ObstacleSet2D:
                 self._grids.clear()
             self._grids[h] = got
         return got
+
+    def touching(self, P: Array, radius: Array) -> NDArray[np.bool_]:
+        """Per agent, whether a disc of ``radius`` (n,) at ``P`` (n, 2) touches an edge
+        (nearer than radius (1 - 1e-9)) or is inside a solid polygon: what
+        :class:`ShapeContacts` finds at zero velocity, through the edge grid
+        (:func:`solver._obstacle_kernels.polygon_touching`). The grid's cells are sized from
+        the radii (at least as large as the rows' grid's when the cell cap decides both;
+        built once per cell size and kept, with its per-cell list of solid polygons)."""
+        P = np.ascontiguousarray(P, dtype=float)
+        R = np.ascontiguousarray(radius, dtype=float)
+        out = np.zeros(P.shape[0], dtype=np.bool_)
+        if P.shape[0] == 0 or self.num_vertices == 0:
+            return out
+        grid = self._grid(R)
+        nx, ny = int(grid[1][0]), int(grid[1][1])
+        if nx == 0:  # no radius is positive and finite: nothing is touched
+            return out
+        h = float(grid[0][2])
+        cells = self._solid_cells.get(h)
+        if cells is None:
+            cap = 8 * (nx * ny + self.num_vertices)
+            cells = OK.solid_cells(self.box_lo, self.box_hi, self.solid, float(grid[0][0]),
+                                   float(grid[0][1]), h, nx, ny, cap)  # fmt: skip
+            if len(self._solid_cells) >= 4:
+                self._solid_cells.clear()
+            self._solid_cells[h] = cells
+        OK.polygon_touching(P, R, grid, self.owner, self.box_lo, self.box_hi, *cells, out)
+        return out
 
     def row_lists(
         self, P: Array, V: Array, radius: Array, max_speed: Array, tau: float
@@ -700,6 +749,8 @@ class Scene:
         hit = np.zeros(len(P), dtype=np.bool_)
         if len(P) == 0 or self.empty:
             return hit
+        if self.set2d is not None and self.set3d is None:
+            return self.set2d.touching(P, radius)
         P = np.ascontiguousarray(P, dtype=float)
         R = np.ascontiguousarray(radius, dtype=float)
         ai, _si, ratio, _end = self.contacts.ratios(P, np.zeros_like(P), 1.0, R, ends=False)
