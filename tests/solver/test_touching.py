@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from solver import _obstacle_kernels as OK
@@ -221,9 +221,10 @@ def polygons(draw: st.DrawFn) -> Polygon:
 )
 def test_random_scenes_match_the_brute_force(polys, seed, offset, scale):
     rng = np.random.default_rng(seed)
-    if offset:
-        polys = [Polygon(tuple((x + offset, y - offset) for x, y in p.vertices), p.closed)
-                 for p in polys]  # fmt: skip
+    if offset:  # far-off coordinates (vertices that the shift merges: not a scene)
+        moved = [tuple((x + offset, y - offset) for x, y in p.vertices) for p in polys]
+        assume(all(v[i] != v[(i + 1) % len(v)] for v in moved for i in range(len(v))))
+        polys = [Polygon(v, p.closed) for v, p in zip(moved, polys, strict=True)]
     verts = np.concatenate([np.asarray(p.vertices) for p in polys])
     lo, hi = verts.min(axis=0) - 3.0, verts.max(axis=0) + 3.0
     n = 200
