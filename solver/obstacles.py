@@ -471,9 +471,10 @@ class ObstacleSet2D:
         """Per agent, whether a disc of ``radius`` (n,) at ``P`` (n, 2) touches an edge
         (nearer than radius (1 - 1e-9)) or is inside a solid polygon: what
         :class:`ShapeContacts` finds at zero velocity, through the edge grid
-        (:func:`solver._obstacle_kernels.polygon_touching`). The grid's cells are sized from
-        the radii (at least as large as the rows' grid's when the cell cap decides both;
-        built once per cell size and kept, with its per-cell list of solid polygons)."""
+        (:func:`solver._obstacle_kernels.polygon_touching`). The grid's cells are sized
+        from the largest radius as :meth:`_grid` sizes them (widened until the cell cap
+        holds: where the cap decides, e.g. many agents over a large scene, it is the rows'
+        grid); built once per cell size and kept with its per-cell list of solid polygons."""
         P = np.ascontiguousarray(P, dtype=float)
         R = np.ascontiguousarray(radius, dtype=float)
         out = np.zeros(P.shape[0], dtype=np.bool_)
@@ -745,7 +746,9 @@ class Scene:
 
     def touching(self, P: Array, radius: Array) -> NDArray[np.bool_]:
         """Per agent, whether a ball of ``radius`` (n,) at ``P`` (n, d) touches a shape
-        now (inside one included)."""
+        now (inside one included): gap / radius below 1 - 1e-9. Polygons (2D): the edge
+        grid's compiled check (:meth:`ObstacleSet2D.touching`, the answer of the contact
+        check below at zero velocity, which the 3D shapes still take)."""
         hit = np.zeros(len(P), dtype=np.bool_)
         if len(P) == 0 or self.empty:
             return hit
