@@ -556,6 +556,21 @@ def batch_arrays(method, pos, vel, pref, radius, speed, margin, prio, coop, resp
 def fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
                obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights,
                first):  # fmt: skip
+    """:func:`_fill_batch` compiled once per dimension (the dimension a constant)."""
+    if pos.shape[1] == 2:
+        _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+                    obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel,
+                    weights, first, 2)  # fmt: skip
+    else:
+        _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+                    obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel,
+                    weights, first, 3)  # fmt: skip
+
+
+@njit(inline="always")
+def _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+                obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights,
+                first, d):  # fmt: skip
     """Write the first n = ``idx.shape[0]`` agents of :func:`batch_buffers` arrays ``out``
     (every entry they use: buffers are reused).
 
@@ -573,7 +588,6 @@ def fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, r
     (N, b, count, n_limits, n_hard, centers, radii, n_balls, W, P0, V0, vo_pos, vo_vel,
      vo_radius, vo_tau, vo_alpha, vo_count, vo_margin, raised) = out  # fmt: skip
     n, J = idx.shape
-    d = pos.shape[1]
     O = obs_pos.shape[1]
     L = 4 if d == 3 else 0
     vz, alt_min, alt_max = limits

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import types
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -57,7 +58,21 @@ try:  # pragma: no cover - exercised implicitly
     def njit(*args: Any, **kwargs: Any) -> Any:
         for key, value in _FLAGS.items():
             kwargs.setdefault(key, value)
+        if kwargs.get("parallel") and not args:
+            # numba's disk cache keys a kernel by its function's name and line, not by its
+            # flags: a parallel twin of a serial kernel must be a function of its own, or
+            # whichever of the two compiles first is loaded for both.
+            compile_parallel = numba.njit(**kwargs)
+            return lambda fn: compile_parallel(_renamed(fn, "_parallel"))
         return numba.njit(*args, **kwargs)
+
+    def _renamed(fn: Callable[..., Any], suffix: str) -> Callable[..., Any]:
+        twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
+                                  fn.__defaults__, fn.__closure__)  # fmt: skip
+        twin.__qualname__ = fn.__qualname__ + suffix
+        twin.__module__ = fn.__module__
+        twin.__doc__ = fn.__doc__
+        return twin
 
 except ImportError as exc:  # pragma: no cover - depends on the machine
     NUMBA_AVAILABLE = False

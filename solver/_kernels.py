@@ -914,23 +914,25 @@ def _chain_rows(dim, qp_all, balls_all, goal_all, vo_all, opt, out, work):
             out.v[i, a] = v[a]
 
 
-#: Agents per block of the whole-swarm selection: a block's constraint arrays stay in
-#: cache between building and solving.
-SELECT_BLOCK = 256
+#: Agents per block of the whole-swarm selection on one thread: a block's constraint
+#: arrays stay in cache between building and solving, and a block's fixed cost (its
+#: array views) is spread over many agents.
+SELECT_BLOCK = 128
 
 
 def _select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, obs_pos,
                   obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights, opt, out,
-                  tasks):  # fmt: skip
+                  tasks, block):  # fmt: skip
     """A whole swarm's selection in one call, block by block: each block's arrays by
     :func:`fill_batch` (:func:`batch_arrays`'s arguments), then the chain on them
-    (:func:`chain_rows`), into ``out`` (a :class:`ChainOut` of the swarm). ``tasks``
-    runs of consecutive blocks share the work out (one set of buffers each); blocks are
-    independent, so the answer is the same for any number of tasks and threads."""
+    (:func:`chain_rows`), into ``out`` (a :class:`ChainOut` of the swarm). Blocks of
+    ``block`` agents; ``tasks`` runs of consecutive blocks share the work out (one set of
+    buffers each). Blocks are independent, so the answer is the same for any block size
+    and any number of tasks and threads."""
     n, J = idx.shape
     d = pos.shape[1]
     O = obs_pos.shape[1]
-    B = SELECT_BLOCK
+    B = max(1, block)
     blocks = (n + B - 1) // B
     tasks = max(1, min(tasks, blocks))
     for t in prange(tasks):

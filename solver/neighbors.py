@@ -165,8 +165,17 @@ def _knn_cell(i, cx, cy, cz, px, py, pz, order, start, spos, scell, mask, r2, ro
 def _grid_knn(pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2):
     """Each agent's nearest others closer than r [m] into ``out`` (n, J), nearest first,
     equal distances by index, -1 pads; ``out_d2`` their squared distances. Agents are
-    independent: the same answer on any number of threads."""
-    n, d = pos.shape
+    independent: the same answer on any number of threads. Compiled once per dimension
+    (the dimension a constant)."""
+    if pos.shape[1] == 2:
+        _grid_knn_d(pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2, 2)
+    else:
+        _grid_knn_d(pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2, 3)
+
+
+@njit(inline="always")
+def _grid_knn_d(pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2, d):
+    n = pos.shape[0]
     J = out.shape[1]
     r2 = r * r
     cell = 1.0 / inv_cell

@@ -688,20 +688,15 @@ def select_velocities(
 
     scene = as_scene(shapes, d)
     backend = registry.resolve(opts.solver)
-    if scene is None and not limited.size and (backend is None or backend.name == "exact"):
+    if _compiled_path(opts, scene, bool(limited.size), backend):
         # The built-in chain alone: one compiled call builds and solves block by block.
-        kw = swarm_args(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
-        out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
-                         np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
-        par = parallel_for(n)
-        kernel = K.select_batch_parallel if par else K.select_batch
-        kernel(*batch_args(opts, **kw), _chain_options(opts, d, backend is None), out,
-               threads() if par else 1)  # fmt: skip
-        if np.isfinite(out.v).all():  # else the general path below brakes where needed
-            t3 = time.perf_counter()
-            return SwarmSelection(out.v, out.status, out.fail, idx, (t1 - t0) * 1e6, 0.0,
-                                  (t3 - t1) * 1e6, out.horizon,
-                                  (_solver_name(backend, False),) * n)  # fmt: skip
+        if neighbor_states is None:
+            sel = SwarmSelector(opts, d, Rr, S, prio, coop, OP, OR).select(P, V, VP, idx)
+        else:
+            kw = swarm_args(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
+            sel = _compiled_selection(batch_args(opts, **kw), opts, idx, n, d, time.perf_counter())
+        if sel is not None:  # else the general path below brakes where an answer is not finite
+            return replace(sel, neighbor_us=(t1 - t0) * 1e6)
     batch = swarm_batch(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
     batch = add_scene_rows(batch, P, V, Rr, S, scene, opts)  # solver/obstacles.py
     t2 = time.perf_counter()
@@ -724,6 +719,127 @@ def select_velocities(
     names = tuple(names_l)
     return SwarmSelection(chain.velocities, chain.status, chain.fail_row, idx, (t1 - t0) * 1e6,
                           (t2 - t1) * 1e6, (t3 - t2) * 1e6, chain.safe_horizon, names)  # fmt: skip
+
+
+def _compiled_path(opts: Options, scene: Any, limited: bool, backend: Backend | None) -> bool:
+    """Whether a swarm's selection is the compiled one-call kind: the built-in chain (or
+    the grid-first one) on half-space rows, without shapes or turn-limited agents."""
+    return (scene is None and not limited and opts.method in METHOD_CODE
+            and (backend is None or backend.name == "exact"))  # fmt: skip
+
+
+def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.int64], n: int,
+                        d: int, t0: float) -> SwarmSelection | None:  # fmt: skip
+    """:func:`solver._kernels.select_batch` on :func:`batch_args`'s ``args`` (on all of
+    numba's threads from ``PARALLEL_MIN_AGENTS`` agents); None when an answer is not
+    finite (numerically degenerate input: the general path brakes those agents)."""
+    out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
+                     np.empty(n))  # fmt: skip
+    tasks = threads() if parallel_for(n) else 1
+    kernel = K.select_batch_parallel if tasks > 1 else K.select_batch
+    # On several threads, blocks small enough for two per thread (load balance).
+    block = K.SELECT_BLOCK if tasks == 1 else min(K.SELECT_BLOCK, max(16, -(-n // (2 * tasks))))
+    grid_first = registry.resolve(opts.solver) is None
+    kernel(*args, _chain_options(opts, d, grid_first), out, tasks, block)
+    if not np.isfinite(out.v).all():
+        return None
+    return SwarmSelection(out.v, out.status, out.fail, idx, 0.0, 0.0,
+                          (time.perf_counter() - t0) * 1e6, out.horizon,
+                          ("grid" if grid_first else "exact",) * n)  # fmt: skip
+
+
+class SwarmSelector:
+    """A swarm's compiled selection with what does not change between steps (radii,
+    speed limits, priorities, obstacles, options) prepared once: the simulator's step
+    passes positions, velocities, preferred velocities and neighbour indices only.
+    Build one with :func:`swarm_selector` (which says whether the swarm qualifies)."""
+
+    def __init__(self, opts: Options, d: int, radii: Array, max_speeds: Array,
+                 priorities: Array, cooperative: NDArray[np.bool_], OP: Array,
+                 OR: Array) -> None:  # fmt: skip
+        n = len(radii)
+        self.opts, self.n, self.d = opts, n, d
+        self._static = (np.ascontiguousarray(radii, dtype=float),
+                        np.ascontiguousarray(max_speeds, dtype=float),
+                        np.ascontiguousarray(priorities, dtype=float),
+                        np.ascontiguousarray(cooperative, dtype=np.bool_))  # fmt: skip
+        self._obstacles = (np.ascontiguousarray(OP, dtype=float).reshape(-1, d),
+                           np.ascontiguousarray(OR, dtype=float).reshape(-1))  # fmt: skip
+        self._args: dict[int, list[Any]] = {}
+
+    def _base(self, J: int) -> list[Any]:
+        args = self._args.get(J)
+        if args is None:
+            n, d = self.n, self.d
+            Rr, S, prio, coop = self._static
+            OP, OR = self._obstacles
+            zeros = np.zeros((n, d))
+            kw = swarm_args(zeros, zeros, zeros, Rr, S, prio, coop,
+                            np.full((n, J), -1, dtype=np.int64), OP, OR, self.opts)  # fmt: skip
+            args = self._args[J] = list(batch_args(self.opts, **kw))
+        return args
+
+    def select(self, P: Array, V: Array, VP: Array,
+               idx: NDArray[np.int64]) -> SwarmSelection | None:  # fmt: skip
+        """The swarm's answers (see :func:`select_velocities`), or None when one is not
+        finite (then :func:`select_velocities` brakes those agents)."""
+        t0 = time.perf_counter()
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
+        args = self._base(idx.shape[1]).copy()
+        P = np.ascontiguousarray(P, dtype=float)
+        args[1] = P
+        args[2] = np.ascontiguousarray(V, dtype=float)
+        args[3] = np.ascontiguousarray(VP, dtype=float)
+        args[10] = idx
+        OP, OR = self._obstacles
+        if len(OP):
+            Rr, S = self._static[:2]
+            args[13] = obstacle_reach(P, OP, OR, S, Rr, self.opts)
+        return _compiled_selection(tuple(args), self.opts, idx, self.n, self.d, t0)
+
+
+def swarm_selector(
+    options: Options,
+    radii: Any,
+    max_speeds: Any,
+    *,
+    dim: int,
+    priorities: Any = None,
+    cooperative: Any = None,
+    obstacles: Any = None,
+    obstacle_radii: Any = None,
+    shapes: Any = None,
+    max_turn_rates: Any = None,
+    min_speeds: Any = None,
+    max_climb_angles: Any = None,
+) -> SwarmSelector | None:
+    """A :class:`SwarmSelector` for a swarm whose every step :func:`select_velocities`
+    would answer by the compiled path (same arguments, trusted), else None."""
+    n = len(radii)
+    limits = [np.nan_to_num(np.asarray(a, dtype=float)) for a in
+              (max_turn_rates, min_speeds, max_climb_angles) if a is not None]  # fmt: skip
+    limited = any(bool(np.any(a > 0)) for a in limits)
+    if not _compiled_path(
+        options, as_scene(shapes, dim), limited, registry.resolve(options.solver)
+    ):
+        return None
+    no_obstacles = obstacles is None or len(obstacles) == 0
+    return SwarmSelector(
+        options, dim, radii, max_speeds,
+        np.ones(n) if priorities is None else priorities,
+        np.ones(n, dtype=bool) if cooperative is None else cooperative,
+        np.zeros((0, dim)) if no_obstacles else obstacles,
+        np.zeros(0) if no_obstacles else obstacle_radii,
+    )  # fmt: skip
+
+
+def obstacle_reach(P: Array, OP: Array, OR: Array, S: Array, Rr: Array,
+                   opts: Options) -> NDArray[np.bool_]:  # fmt: skip
+    """(n, O): the circles/spheres within reach of each agent over the obstacle horizon
+    at full speed (RVO2's range); the others get no row."""
+    gap = np.linalg.norm(OP[None, :, :] - P[:, None, :], axis=2) - OR[None, :]
+    out: NDArray[np.bool_] = gap <= (opts.obstacle_tau * S + Rr)[:, None]
+    return out
 
 
 def swarm_batch(
@@ -779,12 +895,7 @@ def swarm_args(
             np.concatenate([coop, coop[k]]),
             np.where(idx >= 0, n + np.arange(n * J, dtype=np.int64).reshape(n, J), -1),
         )
-    if O:
-        # Obstacles within reach of the time horizon at full speed (RVO2's range).
-        gap = np.linalg.norm(OP[None, :, :] - P[:, None, :], axis=2) - OR[None, :]
-        obs_valid = gap <= (opts.obstacle_tau * S + Rr)[:, None]
-    else:
-        obs_valid = np.zeros((n, 0), dtype=bool)
+    obs_valid = obstacle_reach(P, OP, OR, S, Rr, opts) if O else np.zeros((n, 0), dtype=bool)
     return {
         "position": bodies[0],
         "velocity": bodies[1],

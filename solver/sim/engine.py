@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from ..neighbors import SpatialIndex, find_neighbors
 from ..reachable import TurnLimits, contains, limits_from, project
-from ..select import select_velocities
+from ..select import select_velocities, swarm_selector
 from ..steering import smoothing, toward, turn_angle, turn_right, update_blocked
 from ..types import STATUS_BY_CODE, Options
 from ._kernels import advance, all_arrived, at_goals, nearest_ratio
@@ -248,6 +248,14 @@ def simulate(
     # the chain: the compiled swarm path builds and solves block by block), collision
     # check, the rest of the step (preferred velocities, dynamics).
     phase = np.zeros(len(PHASES))
+    # The compiled selection with the swarm's fixed arguments prepared once (None when
+    # the scenario needs the general path: shapes, turn limits, an external solver).
+    selector = swarm_selector(
+        opts, spec.radii, spec.max_speeds, dim=spec.dim, priorities=spec.priorities,
+        cooperative=spec.cooperative, obstacles=spec.obstacles, obstacle_radii=spec.obstacle_radii,
+        shapes=spec.shapes, max_turn_rates=spec.max_turn_rates, min_speeds=spec.min_speeds,
+        max_climb_angles=spec.max_climb_angles,
+    )  # fmt: skip
     if any_goal and arrived(pos).all():
         makespan = 0.0
     if recorder is not None:
@@ -277,13 +285,18 @@ def simulate(
             own_p, own_v, nbrs = per.own_position, per.own_velocity, per.neighbors
             perceived = (per.position, per.velocity, per.margin_m)
         t3 = time.perf_counter()
-        sel = select_velocities(
-            own_p, own_v, pref, spec.radii, spec.max_speeds, priorities=spec.priorities,
-            cooperative=spec.cooperative, obstacles=spec.obstacles,
-            obstacle_radii=spec.obstacle_radii, options=opts, neighbors=nbrs, validate=False,
-            shapes=spec.shapes, max_turn_rates=spec.max_turn_rates, min_speeds=spec.min_speeds,
-            max_climb_angles=spec.max_climb_angles, neighbor_states=perceived,
+        sel = None if selector is None or perceived is not None else (
+            selector.select(own_p, own_v, pref, nbrs)
         )  # fmt: skip
+        if sel is None:
+            sel = select_velocities(
+                own_p, own_v, pref, spec.radii, spec.max_speeds, priorities=spec.priorities,
+                cooperative=spec.cooperative, obstacles=spec.obstacles,
+                obstacle_radii=spec.obstacle_radii, options=opts, neighbors=nbrs,
+                validate=False, shapes=spec.shapes, max_turn_rates=spec.max_turn_rates,
+                min_speeds=spec.min_speeds, max_climb_angles=spec.max_climb_angles,
+                neighbor_states=perceived,
+            )  # fmt: skip
         t4 = time.perf_counter()
         new_v = sel.velocities if all_coop else np.where(coop_col, sel.velocities, pref)
         if turn_model:

@@ -159,6 +159,7 @@ def test_force_replaces_old_recordings_and_failed_runs_leave_none(tmp_path, monk
         return real(*a, **k)
 
     monkeypatch.setattr(engine, "select_velocities", fail_later)
+    monkeypatch.setattr(engine, "swarm_selector", lambda *a, **k: None)  # every step through it
     res = runner.invoke(app, [*args, "--force"])
     assert res.exit_code == 1  # the run failed and is reported as such
     assert list_runs(out) == []  # its partial recording has no header

@@ -73,13 +73,15 @@ def test_any_number_of_tasks_gives_the_same_answer(d):
     idx = find_neighbors(P, opts.neighbor_distance, opts.max_neighbors)
     args = batch_args(opts, **swarm_args(P, V, VP, R, S, prio, coop, idx, OP, OR, opts))
     outs = []
-    for kernel, tasks in ((K.select_batch, 1), (K.select_batch_parallel, 1),
-                          (K.select_batch_parallel, 2), (K.select_batch_parallel, 4),
-                          (K.select_batch, 3)):  # fmt: skip
+    for kernel, tasks, block in ((K.select_batch, 1, K.SELECT_BLOCK),
+                                 (K.select_batch_parallel, 1, 16),
+                                 (K.select_batch_parallel, 2, 33),
+                                 (K.select_batch_parallel, 4, K.SELECT_BLOCK),
+                                 (K.select_batch, 3, 7)):  # fmt: skip
         out = K.ChainOut(
             np.full((n, d), np.nan), np.full(n, -9), np.full(n, -9), np.full(n, np.nan)
         )
-        kernel(*args, _chain_options(opts, d, False), out, tasks)
+        kernel(*args, _chain_options(opts, d, False), out, tasks, block)
         outs.append(out)
     assert np.isfinite(outs[0].v).all() and (outs[0].status >= 0).all()
     for out in outs[1:]:
@@ -98,3 +100,17 @@ def test_padding_after_the_last_neighbour_is_not_counted():
     assert batch.normals.shape[1] == 3
     assert batch.count.tolist() == [2, 2, 2, 0]
     assert batch.vo_count.tolist() == [2, 2, 2, 0]
+
+
+def test_parallel_twins_have_cache_files_of_their_own():
+    # numba's disk cache names a kernel's file by its function's name and line, not by
+    # its flags: a twin sharing the serial kernel's name would load the serial code.
+    pytest.importorskip("numba")
+    from solver.neighbors import grid_knn, grid_knn_parallel
+    from solver.sim._kernels import grid_contacts, grid_contacts_parallel
+
+    for serial, parallel in ((K.select_batch, K.select_batch_parallel),
+                             (grid_knn, grid_knn_parallel),
+                             (grid_contacts, grid_contacts_parallel)):  # fmt: skip
+        assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
+        assert parallel._cache._cache_file._index_name != serial._cache._cache_file._index_name
