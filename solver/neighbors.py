@@ -35,9 +35,10 @@ GRID_MAX_OCCUPANCY = 24.0
 GRID_MAX_RINGS = 2
 #: Below this many agents the grid's fixed cost is not worth it.
 GRID_MIN_AGENTS = 16
-#: Below this many agents, starting threads costs more than it saves (on a machine
-#: shared with other work, waking idle threads costs far more than on an idle one).
-PARALLEL_MIN_AGENTS = int(os.environ.get("SWARMVO_PARALLEL_MIN_AGENTS", "2000"))
+#: Below this many agents, starting threads costs more than it saves: the neighbour
+#: query and the selection of 128 agents take about as long on two threads as on one
+#: on this project's 2-core machine, 256 take half as long (docs/performance.md).
+PARALLEL_MIN_AGENTS = int(os.environ.get("SWARMVO_PARALLEL_MIN_AGENTS", "128"))
 
 # Spatial-hash multipliers (Teschner et al. 2003); any large odd numbers would do.
 _H0 = 73856093

@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -112,7 +113,8 @@ def run_case(doc: dict[str, Any], workers: int) -> dict[str, Any]:
     else:
         size = max(1, math.ceil(len(runs) / (workers * 4)))
         chunks = [runs[i : i + size] for i in range(0, len(runs), size)]
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # spawn, not fork: GNU OpenMP (numba's parallel kernels) is not fork-safe.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
             records = [r for part in pool.map(run_chunk, chunks) for r in part]
     s = summarise(records, runs)
     s["wall_s"] = time.perf_counter() - t0

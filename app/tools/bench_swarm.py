@@ -269,9 +269,10 @@ def child(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def _spawn(task: dict[str, Any], cores: list[int]) -> dict[str, Any]:
+    # The default settings otherwise: on two cores the per-agent kernels go parallel from
+    # solver.neighbors.PARALLEL_MIN_AGENTS agents, as they would for a user.
     env = dict(os.environ, NUMBA_NUM_THREADS=str(len(cores)))
-    if len(cores) > 1:
-        env["SWARMVO_PARALLEL_MIN_AGENTS"] = "0"  # every per-agent kernel on all threads
+    env.pop("SWARMVO_PARALLEL_MIN_AGENTS", None)
     code = (
         "import json, os, sys\n"
         f"os.sched_setaffinity(0, {set(cores)!r})\n"
@@ -388,8 +389,10 @@ def markdown(result: dict[str, Any]) -> str:
         "# Whole-run swarm benchmark (swarmvo against RVO2 2.0.3 through pyrvo)", "",
         f"`{result['command']}` on {m['cpu']} ({m['cores']} cores), {result['date']}. "
         f"The machine was shared with other work while this ran (load average "
-        f"{la[0]:.1f} before, {lb[0]:.1f} after, on {m['cores']} cores): CPU time per "
-        "agent-step is the figure to compare, wall time is in brackets. Each row is one "
+        f"{la[0]:.1f} before, {lb[0]:.1f} after, on {m['cores']} cores): on one core, CPU "
+        "time per agent-step is the figure to compare (a shared machine disturbs it "
+        "least), wall time is in brackets; on two cores, wall time is (CPU time counts "
+        "both threads, and a thread waiting for the next parallel loop spins). Each row is one "
         "child process pinned to its cores, running swarmvo's whole run and then RVO2's "
         "(pyrvo's `do_step` alone is timed; RVO2-3D has no wheel, so Sphere-812 has no "
         "RVO2 column).", "",
