@@ -169,6 +169,20 @@ def advance(pos, vel, dt, path, out):
 
 
 @njit
+def contact_totals(best, counts):
+    """(pairs in contact during the step, at its end, the smallest ratio) over the
+    per-agent results of :func:`grid_contacts`."""
+    hits = 0
+    ends = 0
+    smallest = math.inf
+    for i in range(best.shape[0]):
+        hits += counts[i, 0]
+        ends += counts[i, 1]
+        smallest = min(smallest, best[i])
+    return hits, ends, smallest
+
+
+@njit
 def max_norm(vel):
     """The largest row norm of (n, d) velocities [m/s] (0 for none)."""
     n, d = vel.shape

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from ..neighbors import SpatialIndex, parallel_for
 from ..obstacles import ShapeContacts
 from ._kernels import (
+    contact_totals,
     grid_contact_keys,
     grid_contacts,
     grid_contacts_parallel,
@@ -64,6 +65,11 @@ def _new_keys(keys: NDArray[np.int64], before: NDArray[np.int64]) -> NDArray[np.
     if keys.size == 0 or before.size == 0:
         return keys
     return np.setdiff1d(keys, before, assume_unique=True)
+
+
+#: The empty key set (never written to).
+_NO_KEYS = np.zeros(0, dtype=np.int64)
+_NO_KEYS.flags.writeable = False
 
 
 def _join(parts: list[NDArray[np.int64]]) -> NDArray[np.int64]:
@@ -172,12 +178,13 @@ class ContactTracker:
             scan = grid_contacts_parallel if parallel_for(n) else grid_contacts
             args = (pos, vel, self.radii, dt, CONTACT_TOL, *index.grid_args(), reach)
             scan(*args, best, counts)
-            hits, ends = counts.sum(axis=0)
-            keys = np.empty(int(hits), dtype=np.int64)
-            at_end = np.empty(int(ends), dtype=np.int64)
-            if hits or ends:
-                grid_contact_keys(*args, keys, at_end)
-            return np.sort(keys), np.sort(at_end), float(best.min())
+            hits, ends, smallest = contact_totals(best, counts)
+            if not (hits or ends):  # the common case: no pair within contact distance
+                return _NO_KEYS, _NO_KEYS, smallest
+            keys = np.empty(hits, dtype=np.int64)
+            at_end = np.empty(ends, dtype=np.int64)
+            grid_contact_keys(*args, keys, at_end)
+            return np.sort(keys), np.sort(at_end), smallest
         pairs = index.tree.query_pairs(reach, output_type="ndarray").astype(np.int64)
         i, j = pairs[:, 0], pairs[:, 1]
         g, _, e = segment_gaps_of(pos[j] - pos[i], vel[j] - vel[i], dt)
