@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -70,6 +71,7 @@ def main() -> None:
     ap.add_argument("--agents", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=100)
     a = ap.parse_args()
+    load = os.getloadavg()[0]
     rows = []
     for e in a.edges:
         squares, P, V, VP = scene(e, a.agents)
@@ -81,9 +83,11 @@ def main() -> None:
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "obstacle_cost.json").write_text(json.dumps(rows, indent=1) + "\n")
-    lines = ["# Swarm step cost with polygon obstacles (2-core AMD EPYC, shared with other "
-             f"work while measured; {a.repeats} steps each, with and without timed alternately, "
-             "median of 5 rounds' medians)",
+    import numba  # the threads the parallel kernels may use (solver/neighbors.py)
+
+    lines = ["# Swarm step cost with polygon obstacles (2-core AMD EPYC, load average "
+             f"{load:.1f} before; {numba.get_num_threads()} numba threads; {a.repeats} steps "
+             "each, with and without timed alternately, median of 5 rounds' medians)",
              "", "`PYTHONPATH=. python benchmarks/obstacle_cost.py`", "",
              "| edges | agents | us/agent without | us/agent with | us/agent added | ratio |",
              "|---|---|---|---|---|---|"]  # fmt: skip

@@ -86,10 +86,11 @@ def paths(step: int, repeats: int) -> dict[str, Any]:
     out = K.ChainOut(np.empty((n, 2)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                      np.empty(n))  # fmt: skip
     opt = _chain_options(o, 2, False)
+    none_x = (np.zeros(n + 1, dtype=np.int64), np.empty((0, 3)), 0)  # no shapes' rows
     selector = SwarmSelector(o, 2, R, S, prio, coop, none_p, none_r)
     backend = registry.resolve(o.solver)
     fns = {
-        "one compiled call": lambda: K.select_batch(*args, opt, out, 1, K.SELECT_BLOCK),
+        "one compiled call": lambda: K.select_batch(*args, *none_x, opt, out, 1, K.SELECT_BLOCK),
         "SwarmSelector.select": lambda: selector.select(P, V, VP, idx),
         "general path (batch + chain)": lambda: run_chain(
             swarm_batch(P, V, VP, R, S, prio, coop, idx, none_p, none_r, o), o, backend),
@@ -129,12 +130,13 @@ def crossover(repeats: int) -> list[dict[str, Any]]:
         out = K.ChainOut(np.empty((n, 2)), np.empty(n, dtype=np.int64),
                          np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
         block = min(K.SELECT_BLOCK, max(16, -(-n // 4)))  # solver.select's rule for 2 threads
+        none_x = (np.zeros(n + 1, dtype=np.int64), np.empty((0, 3)), 0)
         ix = SpatialIndex(P, 15.0)
         nb = np.empty((n, 10), dtype=np.int64)
         d2 = np.empty((n, 10))
         fns = {
-            "select 1 thread": lambda: K.select_batch(*args, opt, out, 1, K.SELECT_BLOCK),
-            "select 2 threads": lambda: K.select_batch_parallel(*args, opt, out, 2, block),
+            "select 1 thread": lambda: K.select_batch(*args, *none_x, opt, out, 1, K.SELECT_BLOCK),
+            "select 2 threads": lambda: K.select_batch_parallel(*args, *none_x, opt, out, 2, block),
             "neighbours 1 thread": lambda: grid_knn(ix.positions, *ix.grid_args(), 15.0, nb, d2),
             "neighbours 2 threads": lambda: grid_knn_parallel(ix.positions, *ix.grid_args(), 15.0,
                                                               nb, d2),

@@ -526,10 +526,11 @@ def safe_horizon(dim, v, va, P, V, RR, ALPHA, TAU, J, MARGIN, tau):
 
 
 @njit
-def batch_buffers(n, d, O, J):
-    """Uninitialised arrays of a batch of n agents (``d``-D, O circles/spheres, J
-    neighbour slots), in :func:`batch_arrays`'s order; :func:`fill_batch` fills them."""
-    K = (4 if d == 3 else 0) + O + J
+def batch_buffers(n, d, O, J, X):
+    """Uninitialised arrays of a batch of n agents (``d``-D, X rows of static shapes, O
+    circles/spheres, J neighbour slots), in :func:`batch_arrays`'s order;
+    :func:`fill_batch` fills them."""
+    K = (4 if d == 3 else 0) + X + O + J
     i64 = np.int64
     return (np.empty((n, K, d)), np.empty((n, K)), np.empty(n, dtype=i64),
             np.empty(n, dtype=i64), np.empty(n, dtype=i64), np.empty((n, 2, d)),
@@ -546,38 +547,44 @@ def batch_arrays(method, pos, vel, pref, radius, speed, margin, prio, coop, resp
     of the agents 0..n-1 (``idx`` (n, J)) among the bodies ``pos`` ... ``coop`` (m, ...):
     the one builder, for a swarm and for one request (a swarm of the agent and its
     neighbours) alike. The rules are :func:`fill_batch`'s."""
-    out = batch_buffers(idx.shape[0], pos.shape[1], obs_pos.shape[1], idx.shape[1])
+    n, d = idx.shape[0], pos.shape[1]
+    out = batch_buffers(n, d, obs_pos.shape[1], idx.shape[1], 0)
     fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
-               obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights, 0)  # fmt: skip
+               obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights,
+               np.zeros(n + 1, dtype=np.int64), np.empty((0, d + 1)), 0)  # fmt: skip
     return out
 
 
 @njit
 def fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
                obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights,
-               first):  # fmt: skip
+               x_start, x_rows, first):  # fmt: skip
     """:func:`_fill_batch` compiled once per dimension (the dimension a constant)."""
     if pos.shape[1] == 2:
         _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
                     obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel,
-                    weights, first, 2)  # fmt: skip
+                    weights, x_start, x_rows, first, 2)  # fmt: skip
     else:
         _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
                     obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel,
-                    weights, first, 3)  # fmt: skip
+                    weights, x_start, x_rows, first, 3)  # fmt: skip
 
 
 @njit(inline="always")
 def _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
                 obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights,
-                first, d):  # fmt: skip
+                x_start, x_rows, first, d):  # fmt: skip
     """Write the first n = ``idx.shape[0]`` agents of :func:`batch_buffers` arrays ``out``
     (every entry they use: buffers are reused).
 
-    Rows ``[limits | obstacles | neighbours]``: the 3D limits (``limits`` = (vertical
-    speed, altitude floor, altitude ceiling), NaN for none; floor and ceiling reached over
-    ``tau``), the static circles/spheres (:func:`obstacle_rows`, horizon ``obstacle_tau``),
-    the neighbours (:func:`neighbor_rows`, horizon ``tau``). Balls: the speed ball and,
+    Rows ``[limits | shapes | obstacles | neighbours]``: the 3D limits (``limits`` =
+    (vertical speed, altitude floor, altitude ceiling), NaN for none; floor and ceiling
+    reached over ``tau``); the static shapes' rows of body g, ``x_rows[x_start[g]:
+    x_start[g + 1]]`` ((normal, offset) each, :meth:`solver.obstacles.Scene.row_lists`), in
+    the X columns the buffers have (hard, counted with the limits, padding after an
+    agent's own); the static circles/spheres (:func:`obstacle_rows`, horizon
+    ``obstacle_tau``); the neighbours (:func:`neighbor_rows`, horizon ``tau``). Balls: the
+    speed ball and,
     with ``accel`` [m/s^2] (NaN for none), the velocities reachable within ``dt``; a
     vehicle too fast to get under its speed limit this step gets a speed ball that just
     touches the reachable one (``speed_raised``). ``weights`` (d,) per axis. Agent i is
@@ -589,7 +596,8 @@ def _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, 
      vo_radius, vo_tau, vo_alpha, vo_count, vo_margin, raised) = out  # fmt: skip
     n, J = idx.shape
     O = obs_pos.shape[1]
-    L = 4 if d == 3 else 0
+    X = N.shape[1] - O - J - (4 if d == 3 else 0)
+    L = (4 if d == 3 else 0) + X  # the shapes' rows count with the limits (hard, first)
     vz, alt_min, alt_max = limits
     for i in range(n):
         # Limit rows not in use are padding (N = 0, b = -1).
@@ -597,6 +605,12 @@ def _fill_batch(out, method, pos, vel, pref, radius, speed, margin, prio, coop, 
             for a in range(d):
                 N[i, r, a] = 0.0
             b[i, r] = -1.0
+        g = first + i
+        for r in range(x_start[g + 1] - x_start[g]):
+            k = x_start[g] + r
+            for a in range(d):
+                N[i, L - X + r, a] = x_rows[k, a]
+            b[i, L - X + r] = x_rows[k, d]
         if d == 3:
             if not math.isnan(vz):
                 N[i, 0, 2] = -1.0

@@ -921,10 +921,11 @@ SELECT_BLOCK = 128
 
 
 def _select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx, obs_pos,
-                  obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights, opt, out,
-                  tasks, block):  # fmt: skip
+                  obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights, x_start,
+                  x_rows, X, opt, out, tasks, block):  # fmt: skip
     """A whole swarm's selection in one call, block by block: each block's arrays by
-    :func:`fill_batch` (:func:`batch_arrays`'s arguments), then the chain on them
+    :func:`fill_batch` (:func:`batch_arrays`'s arguments, then the static shapes' rows
+    ``x_start``/``x_rows`` in X columns), then the chain on them
     (:func:`chain_rows`), into ``out`` (a :class:`ChainOut` of the swarm). Blocks of
     ``block`` agents; ``tasks`` runs of consecutive blocks share the work out (one set of
     buffers each). Blocks are independent, so the answer is the same for any block size
@@ -936,7 +937,7 @@ def _select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, res
     blocks = (n + B - 1) // B
     tasks = max(1, min(tasks, blocks))
     for t in prange(tasks):
-        bufs = batch_buffers(B, d, O, J)
+        bufs = batch_buffers(B, d, O, J, X)
         work = chain_buffers(bufs[0].shape[1], d)
         for c in range(t * blocks // tasks, (t + 1) * blocks // tasks):
             lo = c * B
@@ -944,7 +945,8 @@ def _select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, res
             m = hi - lo
             fill_batch(bufs, method, pos, vel, pref, radius, speed, margin, prio, coop,
                        resp[lo:hi], idx[lo:hi], obs_pos[lo:hi], obs_radius[lo:hi],
-                       obs_valid[lo:hi], limits, tau, obstacle_tau, dt, accel, weights, lo)  # fmt: skip
+                       obs_valid[lo:hi], limits, tau, obstacle_tau, dt, accel, weights, x_start,
+                       x_rows, lo)  # fmt: skip
             N, b, count, nlim, nhard, C, R, nb, W, P0, V0, P, V, RR, TAU, ALPHA, vc, MG, _ = bufs
             chain_rows(d, QPArrays(N[:m], b[:m], count[:m], nlim[:m], nhard[:m]),
                        BallArrays(C[:m], R[:m], nb[:m]), GoalArrays(W[:m], P0[:m], V0[:m]),

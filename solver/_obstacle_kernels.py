@@ -1144,6 +1144,26 @@ def classify_edges(obs, split, point, nxt, out_side, out_t):
 
 
 @njit
+def rows_missed_lists(start, rows, v, tol, out):
+    """out[i]: whether velocity v[i] (0 when not finite) misses one of agent i's rows
+    rows[start[i]:start[i + 1]] ((normal, offset) each: :meth:`Scene.row_lists`)."""
+    d = v.shape[1]
+    for i in range(v.shape[0]):
+        finite = True
+        for a in range(d):
+            finite = finite and math.isfinite(v[i, a])
+        miss = False
+        for k in range(start[i], start[i + 1]):
+            s = 0.0
+            if finite:
+                for a in range(d):
+                    s += rows[k, a] * v[i, a]
+            if s < rows[k, d] - tol:
+                miss = True
+        out[i] = miss
+
+
+@njit
 def rows_missed(N, b, v, start, stop, tol, out):
     """out[i]: whether velocity v[i] (0 when not finite) misses one of agent i's rows
     start..stop-1 (N[i, j] . v[i] < b[i, j] - tol; padding rows, N = 0 and b = -1, never

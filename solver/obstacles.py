@@ -823,16 +823,24 @@ def as_scene(obstacles: Any, dim: int) -> Scene | None:
     return Scene(shapes, dim) if shapes else None
 
 
+def scene_rows(scene: Scene, P: Array, V: Array, radius: Array, max_speed: Array,
+               opts: Options) -> tuple[IntArray, Array, Array]:  # fmt: skip
+    """The shapes' rows of every agent (:meth:`Scene.row_lists`: start, rows) and the radii
+    plus margin the safe horizon checks the answers with."""
+    padded = np.ravel(np.asarray(radius, dtype=float)) + shape_margin(
+        opts, max_speed, radius, scene.dim
+    )
+    start, rows = scene.row_lists(P, V, radius, max_speed, opts, padded)
+    return start, rows, padded
+
+
 def add_scene_rows(batch: Any, P: Array, V: Array, radius: Array, max_speed: Array,
                    scene: Scene | None, opts: Options) -> Any:  # fmt: skip
     """The batch with the scene's rows inserted right after the limit rows (hard, and
     tested as exact half-spaces by the grid fallback). No-op without a scene."""
     if scene is None or scene.empty:
         return batch
-    padded = np.ravel(np.asarray(radius, dtype=float)) + shape_margin(
-        opts, max_speed, radius, scene.dim
-    )
-    start, rows = scene.row_lists(P, V, radius, max_speed, opts, padded)
+    start, rows, padded = scene_rows(scene, P, V, radius, max_speed, opts)
     # The safe horizon checks every answer against the shapes (solver/select.py).
     checked = {"scene": scene, "scene_pos": np.asarray(P, dtype=float).reshape(-1, scene.dim),
                "scene_radius": padded}  # fmt: skip

@@ -62,7 +62,7 @@ from .constraints import (
     weight_vector,
 )
 from .neighbors import find_neighbors, parallel_for, threads
-from .obstacles import add_scene_rows, as_scene, split_obstacles
+from .obstacles import add_scene_rows, as_scene, scene_rows, split_obstacles
 from .reachable import TurnLimits, limits_from, select_reachable
 from .types import STATUS_BY_CODE, Agent, Neighbor, Obstacle, Options, Selection
 
@@ -176,33 +176,47 @@ def _chain_options_of(options: Options, d: int, force_grid: bool) -> Any:
 
 
 def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
+    """:func:`shape_horizons` of a batch with shapes' rows (:func:`add_scene_rows`)."""
+    assert batch.scene is not None
+    assert batch.scene_pos is not None and batch.scene_radius is not None
+
+    def missed(v: Array) -> NDArray[np.bool_]:
+        a, b = batch.scene_rows
+        miss = np.zeros(batch.n, dtype=np.bool_)
+        if b > a:
+            OK.rows_missed(batch.normals, batch.offsets, v, a, b, 1e-9, miss)
+        return miss
+
+    shape_horizons(batch.scene, batch.scene_pos, batch.scene_radius, missed, out, options)
+
+
+def shape_horizons(scene: Any, pos: Array, radius: Array, missed: Any, out: Any,
+                   options: Options) -> None:  # fmt: skip
     """Polygons, boxes, polytopes and the ground count in the safe horizon too: the first
     contact of each answer's straight motion with them; an ``optimal``/``grid`` answer
-    that touches one before the obstacle horizon is only ``relaxed``."""
-    assert batch.scene_pos is not None and batch.scene_radius is not None
+    that touches one before the obstacle horizon is only ``relaxed``. ``pos``/``radius``:
+    the agents and their radii plus margin; ``missed(v)``: which answers miss one of
+    their shapes' rows; ``out``: the chain's answers (a :class:`ChainOut`), updated."""
+    n = len(pos)
     touch = None
     if options.time_horizon <= options.obstacle_tau:
         # An answer that meets its shapes' rows is clear of them for the obstacle horizon
         # (each row excludes its edge's or face's whole truncated VO; shapes without rows
         # are out of reach): only the answers that miss a row need the contact check.
-        a, b = batch.scene_rows
-        miss = np.zeros(batch.n, dtype=np.bool_)
-        if b > a:
-            OK.rows_missed(batch.normals, batch.offsets, out.v, a, b, 1e-9, miss)
+        miss = missed(out.v)
         # Not for an agent already touching a shape (RVO2's rows then only push it out,
         # and one inside a polygon has none): its answers are checked as well.
-        touch = batch.scene.touching(batch.scene_pos, batch.scene_radius)
+        touch = scene.touching(pos, radius)
         miss |= touch
         rows = np.flatnonzero(miss)
         if rows.size == 0:
             return
     else:
-        rows = np.arange(batch.n)
+        rows = np.arange(n)
     v = out.v[rows]
     v[~np.all(np.isfinite(v), axis=1)] = 0.0
-    t = batch.scene.contact_times(batch.scene_pos[rows], v, batch.scene_radius[rows],
-                                  options.time_horizon,
-                                  None if touch is None else touch[rows])  # fmt: skip
+    t = scene.contact_times(pos[rows], v, radius[rows], options.time_horizon,
+                            None if touch is None else touch[rows])  # fmt: skip
     out.horizon[rows] = np.minimum(out.horizon[rows], t)
     short = rows[t < options.obstacle_tau * (1.0 - 1e-3)]
     claims = (out.status[short] == K.STATUS_OPTIMAL) | (out.status[short] == K.STATUS_GRID)
@@ -688,13 +702,15 @@ def select_velocities(
 
     scene = as_scene(shapes, d)
     backend = registry.resolve(opts.solver)
-    if _compiled_path(opts, scene, bool(limited.size), backend):
+    if _compiled_path(opts, bool(limited.size), backend):
         # The built-in chain alone: one compiled call builds and solves block by block.
-        if neighbor_states is None:
+        if neighbor_states is None and scene is None:
             sel = SwarmSelector(opts, d, Rr, S, prio, coop, OP, OR).select(P, V, VP, idx)
         else:
+            t2 = time.perf_counter()
             kw = swarm_args(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
-            sel = _compiled_selection(batch_args(opts, **kw), opts, idx, n, d, time.perf_counter())
+            sel = _compiled_selection(batch_args(opts, **kw), opts, idx, n, d, t2,
+                                      None if scene is None else (scene, P, V, Rr, S))  # fmt: skip
         if sel is not None:  # else the general path below brakes where an answer is not finite
             return replace(sel, neighbor_us=(t1 - t0) * 1e6)
     batch = swarm_batch(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
@@ -721,18 +737,21 @@ def select_velocities(
                           (t2 - t1) * 1e6, (t3 - t2) * 1e6, chain.safe_horizon, names)  # fmt: skip
 
 
-def _compiled_path(opts: Options, scene: Any, limited: bool, backend: Backend | None) -> bool:
+def _compiled_path(opts: Options, limited: bool, backend: Backend | None) -> bool:
     """Whether a swarm's selection is the compiled one-call kind: the built-in chain (or
-    the grid-first one) on half-space rows, without shapes or turn-limited agents."""
-    return (scene is None and not limited and opts.method in METHOD_CODE
+    the grid-first one) on half-space rows, without turn-limited agents."""
+    return (not limited and opts.method in METHOD_CODE
             and (backend is None or backend.name == "exact"))  # fmt: skip
 
 
 def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.int64], n: int,
-                        d: int, t0: float) -> SwarmSelection | None:  # fmt: skip
+                        d: int, t0: float, shapes: tuple[Any, ...] | None = None,
+                        ) -> SwarmSelection | None:  # fmt: skip
     """:func:`solver._kernels.select_batch` on :func:`batch_args`'s ``args`` (on all of
-    numba's threads from ``PARALLEL_MIN_AGENTS`` agents); None when an answer is not
-    finite (numerically degenerate input: the general path brakes those agents)."""
+    numba's threads from ``PARALLEL_MIN_AGENTS`` agents), with the rows of the static
+    shapes of ``shapes`` = (scene, positions, velocities, radii, speed limits) and their
+    safe-horizon check (:func:`shape_horizons`); None when an answer is not finite
+    (numerically degenerate input: the general path brakes those agents)."""
     out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                      np.empty(n))  # fmt: skip
     tasks = threads() if parallel_for(n) else 1
@@ -740,9 +759,24 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
     # On several threads, blocks small enough for two per thread (load balance).
     block = K.SELECT_BLOCK if tasks == 1 else min(K.SELECT_BLOCK, max(16, -(-n // (2 * tasks))))
     grid_first = registry.resolve(opts.solver) is None
-    kernel(*args, _chain_options(opts, d, grid_first), out, tasks, block)
+    if shapes is None:
+        x_start, x_rows, X = np.zeros(n + 1, dtype=np.int64), np.empty((0, d + 1)), 0
+    else:
+        scene, P, V, Rr, S = shapes
+        x_start, x_rows, padded = scene_rows(scene, P, V, Rr, S, opts)
+        X = int(np.diff(x_start).max(initial=0))
+    kernel(*args, x_start, x_rows, X, _chain_options(opts, d, grid_first), out, tasks, block)
     if not np.isfinite(out.v).all():
         return None
+    if shapes is not None:
+
+        def missed(v: Array) -> NDArray[np.bool_]:
+            miss = np.empty(n, dtype=np.bool_)
+            OK.rows_missed_lists(x_start, x_rows, v, 1e-9, miss)
+            return miss
+
+        shape_horizons(scene, np.asarray(P, dtype=float).reshape(n, d), padded, missed, out,
+                       opts)  # fmt: skip
     return SwarmSelection(out.v, out.status, out.fail, idx, 0.0, 0.0,
                           (time.perf_counter() - t0) * 1e6, out.horizon,
                           ("grid" if grid_first else "exact",) * n)  # fmt: skip
@@ -819,8 +853,8 @@ def swarm_selector(
     limits = [np.nan_to_num(np.asarray(a, dtype=float)) for a in
               (max_turn_rates, min_speeds, max_climb_angles) if a is not None]  # fmt: skip
     limited = any(bool(np.any(a > 0)) for a in limits)
-    if not _compiled_path(
-        options, as_scene(shapes, dim), limited, registry.resolve(options.solver)
+    if as_scene(shapes, dim) is not None or not _compiled_path(
+        options, limited, registry.resolve(options.solver)
     ):
         return None
     no_obstacles = obstacles is None or len(obstacles) == 0

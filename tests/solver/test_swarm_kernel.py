@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -27,6 +29,11 @@ def _swarm(n: int, d: int, seed: int, obstacles: int = 0):
     OP = rng.uniform(0.0, side, (obstacles, d))
     OR = rng.uniform(0.5, 2.0, obstacles)
     return P, V, VP, R, S, prio, coop, OP, OR
+
+
+def NO_SHAPES(n: int, d: int) -> tuple[Any, ...]:
+    """The block kernel's empty shape rows."""
+    return np.zeros(n + 1, dtype=np.int64), np.empty((0, d + 1)), 0
 
 
 OPTIONS = [
@@ -81,7 +88,7 @@ def test_any_number_of_tasks_gives_the_same_answer(d):
         out = K.ChainOut(
             np.full((n, d), np.nan), np.full(n, -9), np.full(n, -9), np.full(n, np.nan)
         )
-        kernel(*args, _chain_options(opts, d, False), out, tasks, block)
+        kernel(*args, *NO_SHAPES(n, d), _chain_options(opts, d, False), out, tasks, block)
         outs.append(out)
     assert np.isfinite(outs[0].v).all() and (outs[0].status >= 0).all()
     for out in outs[1:]:
@@ -114,3 +121,41 @@ def test_parallel_twins_have_cache_files_of_their_own():
                              (grid_contacts, grid_contacts_parallel)):  # fmt: skip
         assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
         assert parallel._cache._cache_file._index_name != serial._cache._cache_file._index_name
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("k", [0, 1])
+def test_one_call_with_shapes_equals_the_general_path(d, k):
+    from solver.obstacles import Box, Ground, Polygon, Scene, add_scene_rows
+
+    opts = OPTIONS[k]
+    n = 2 * K.SELECT_BLOCK + 5
+    P, V, VP, R, S, prio, coop, OP, OR = _swarm(n, d, seed=31 * d + k, obstacles=2)
+    rng = np.random.default_rng(d + 10 * k)
+    side = float(P.max())
+    if d == 2:
+        shapes = [Polygon(tuple((float(c[0] + dx), float(c[1] + dy))
+                                for dx, dy in ((1, -1), (1, 1), (-1, 1), (-1, -1))))
+                  for c in rng.uniform(0, side, (12, 2))]  # fmt: skip
+        shapes.append(Polygon(((0.0, side / 2), (side, side / 2 + 1.0)), closed=False))
+        # An agent inside a square and one on a wall: the touching check's cases.
+        P[0] = np.array(shapes[0].vertices).mean(axis=0)
+        P[1] = (side / 2, side / 2 + 0.5)
+    else:
+        shapes = [Box(center=tuple(map(float, c)), half_size=(1.0, 1.5, 2.0), yaw=0.3)
+                  for c in rng.uniform(0, side, (8, 3))]  # fmt: skip
+        shapes.append(Ground(height=float(P[:, 2].min() + 0.3)))
+    scene = Scene(shapes, d)
+    idx = find_neighbors(P, opts.neighbor_distance, opts.max_neighbors)
+    fast = select_velocities(P, V, VP, R, S, priorities=prio, cooperative=coop, obstacles=OP,
+                             obstacle_radii=OR, options=opts, neighbors=idx, shapes=scene)  # fmt: skip
+    backend = registry.resolve(opts.solver)
+    batch = swarm_batch(P, V, VP, R, S, prio, coop, idx, OP, OR, opts)
+    batch = add_scene_rows(batch, P, V, R, S, scene, opts)
+    assert batch.scene_rows[1] > batch.scene_rows[0]  # some agents have shapes' rows
+    ref = run_chain(batch, opts, backend, force_grid=backend is None)
+    assert fast.build_us == 0.0  # the one-call path answered
+    np.testing.assert_array_equal(fast.velocities, ref.velocities)
+    np.testing.assert_array_equal(fast.status, ref.status)
+    np.testing.assert_array_equal(fast.safe_horizon, ref.safe_horizon)
+    np.testing.assert_array_equal(fast.fail_row, ref.fail_row)
