@@ -22,6 +22,7 @@ import os
 import platform
 import time
 from datetime import datetime, timezone
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -134,13 +135,14 @@ def crossover(repeats: int) -> list[dict[str, Any]]:
         ix = SpatialIndex(P, 15.0)
         nb = np.empty((n, 10), dtype=np.int64)
         d2 = np.empty((n, 10))
+        sel = (*args, *none_x, opt, out)
+        knn = (ix.positions, *ix.grid_args(), 15.0, nb, d2)
         fns = {
-            "select 1 thread": lambda: K.select_batch(*args, *none_x, opt, out, 1, K.SELECT_BLOCK),
-            "select 2 threads": lambda: K.select_batch_parallel(*args, *none_x, opt, out, 2, block),
-            "neighbours 1 thread": lambda: grid_knn(ix.positions, *ix.grid_args(), 15.0, nb, d2),
-            "neighbours 2 threads": lambda: grid_knn_parallel(ix.positions, *ix.grid_args(), 15.0,
-                                                              nb, d2),
-        }  # fmt: skip
+            "select 1 thread": partial(K.select_batch, *sel, 1, K.SELECT_BLOCK),
+            "select 2 threads": partial(K.select_batch_parallel, *sel, 2, block),
+            "neighbours 1 thread": partial(grid_knn, *knn),
+            "neighbours 2 threads": partial(grid_knn_parallel, *knn),
+        }
         rows.append({"agents": n, **{k: _median_us(f, repeats, 100e-6) for k, f in fns.items()}})
     return rows
 
@@ -149,24 +151,28 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=300)
     a = ap.parse_args()
+    import numba
+
     from solver.sim.engine import warmup
 
     warmup()
     load = os.getloadavg()
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)  # the paths on one thread; then one thread against two
     result = {
         "command": "PYTHONPATH=. python benchmarks/swarm_kernels.py",
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
         "load_average_before": load[0],
-        "paths": [paths(s, a.repeats) for s in (0, 700)],
-        "crossover": crossover(a.repeats),
+        "paths": [paths(s, a.repeats) for s in (0, 700)],  # on one thread
+        "crossover": (numba.set_num_threads(threads), crossover(a.repeats))[1],
     }
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "swarm_kernels.json").write_text(json.dumps(result, indent=2) + "\n")
     md = [f"# Swarm step kernels ({result['machine']}, {result['date']}, load average "
           f"{result['load_average_before']:.1f} before)", "", f"`{result['command']}`", "",
-          "Circle-250 states, µs per agent (median):", ""]  # fmt: skip
+          "Circle-250 states, one thread, µs per agent (median):", ""]  # fmt: skip
     names = list(result["paths"][0]["us_per_agent"])
     md += ["| step | neighbours | " + " | ".join(names) + " |",
            "|---:|---:|" + "---:|" * len(names)]  # fmt: skip

@@ -746,26 +746,27 @@ def _compiled_path(opts: Options, limited: bool, backend: Backend | None) -> boo
 
 def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.int64], n: int,
                         d: int, t0: float, shapes: tuple[Any, ...] | None = None,
+                        prepared: tuple[Any, ...] | None = None,
                         ) -> SwarmSelection | None:  # fmt: skip
     """:func:`solver._kernels.select_batch` on :func:`batch_args`'s ``args`` (on all of
     numba's threads from ``PARALLEL_MIN_AGENTS`` agents), with the rows of the static
     shapes of ``shapes`` = (scene, positions, velocities, radii, speed limits) and their
     safe-horizon check (:func:`shape_horizons`); None when an answer is not finite
-    (numerically degenerate input: the general path brakes those agents)."""
+    (numerically degenerate input: the general path brakes those agents). ``prepared``:
+    :func:`_prepared` of these options when the caller keeps it."""
     out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                      np.empty(n))  # fmt: skip
     tasks = threads() if parallel_for(n) else 1
     kernel = K.select_batch_parallel if tasks > 1 else K.select_batch
     # On several threads, blocks small enough for two per thread (load balance).
     block = K.SELECT_BLOCK if tasks == 1 else min(K.SELECT_BLOCK, max(16, -(-n // (2 * tasks))))
-    grid_first = registry.resolve(opts.solver) is None
-    if shapes is None:
-        x_start, x_rows, X = np.zeros(n + 1, dtype=np.int64), np.empty((0, d + 1)), 0
-    else:
+    chain_opt, grid_first, x_start, x_rows = prepared or _prepared(opts, n, d)
+    X = 0
+    if shapes is not None:
         scene, P, V, Rr, S = shapes
         x_start, x_rows, padded = scene_rows(scene, P, V, Rr, S, opts)
         X = int(np.diff(x_start).max(initial=0))
-    kernel(*args, x_start, x_rows, X, _chain_options(opts, d, grid_first), out, tasks, block)
+    kernel(*args, x_start, x_rows, X, chain_opt, out, tasks, block)
     if not np.isfinite(out.v).all():
         return None
     if shapes is not None:
@@ -780,6 +781,14 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
     return SwarmSelection(out.v, out.status, out.fail, idx, 0.0, 0.0,
                           (time.perf_counter() - t0) * 1e6, out.horizon,
                           ("grid" if grid_first else "exact",) * n)  # fmt: skip
+
+
+def _prepared(opts: Options, n: int, d: int) -> tuple[Any, bool, NDArray[np.int64], Array]:
+    """What :func:`_compiled_selection` derives from the options alone: the chain's options,
+    whether the grid goes first, and the empty shapes' row lists of n agents."""
+    grid_first = registry.resolve(opts.solver) is None
+    return (_chain_options(opts, d, grid_first), grid_first, np.zeros(n + 1, dtype=np.int64),
+            np.empty((0, d + 1)))  # fmt: skip
 
 
 class SwarmSelector:
@@ -800,6 +809,7 @@ class SwarmSelector:
         self._obstacles = (np.ascontiguousarray(OP, dtype=float).reshape(-1, d),
                            np.ascontiguousarray(OR, dtype=float).reshape(-1))  # fmt: skip
         self._args: dict[int, list[Any]] = {}
+        self._prepared = _prepared(opts, n, d)
 
     def _base(self, J: int) -> list[Any]:
         args = self._args.get(J)
@@ -829,7 +839,8 @@ class SwarmSelector:
         if len(OP):
             Rr, S = self._static[:2]
             args[13] = obstacle_reach(P, OP, OR, S, Rr, self.opts)
-        return _compiled_selection(tuple(args), self.opts, idx, self.n, self.d, t0)
+        return _compiled_selection(tuple(args), self.opts, idx, self.n, self.d, t0,
+                                   prepared=self._prepared)  # fmt: skip
 
 
 def swarm_selector(
