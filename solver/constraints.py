@@ -336,6 +336,7 @@ def body_table(agent: Agent, neighbors: Sequence[Neighbor], d: int) -> Array:
     ).reshape(len(neighbors) + 1, 3 * d + 5)  # fmt: skip
 
 
+@lru_cache(maxsize=1024)
 def labels_of(dim: int, n_limits: int, n_obstacles: int, n_neighbors: int) -> tuple[str, ...]:
     """The row labels of one agent: the limits (and any rows of polygon/box/polytope
     obstacles, solver/obstacles.py), the circles/spheres, the neighbours."""

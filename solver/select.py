@@ -443,6 +443,10 @@ def select_velocity(
     )
 
 
+#: A request without circles/spheres: its (empty) obstacle arrays, per dimension.
+_NO_CIRCLES = {d: (np.zeros((1, 0, d)), np.zeros((1, 0))) for d in (2, 3)}
+
+
 def select_builtin(
     agent: Agent,
     neighbors: Sequence[Any],
@@ -465,10 +469,13 @@ def select_builtin(
     if opts.weights is not None and len(opts.weights) != d:
         raise ValueError(f"options.weights: has {len(opts.weights)} components, agent is {d}D")
     O = len(circles)
+    if O:
+        obs_pos = np.asarray([ob.position for ob in circles], dtype=float).reshape(1, O, d)
+        obs_radius = np.array([[ob.radius for ob in circles]], dtype=float).reshape(1, O)
+    else:
+        obs_pos, obs_radius = _NO_CIRCLES[d]
     v_, code, fail, horizon, count, n_limits, raised, in_use, at, speed_at, accel_at, mttc = K.select_one(
-        METHOD_CODE[opts.method], body_table(agent, neighbors, d),
-        np.asarray([ob.position for ob in circles], dtype=float).reshape(1, O, d),
-        np.array([[ob.radius for ob in circles]], dtype=float).reshape(1, O),
+        METHOD_CODE[opts.method], body_table(agent, neighbors, d), obs_pos, obs_radius,
         math.nan if opts.safety_margin is None else float(opts.safety_margin),
         limit_values(opts), opts.time_horizon, opts.obstacle_tau, opts.time_step,
         math.nan if opts.max_acceleration is None else float(opts.max_acceleration),
