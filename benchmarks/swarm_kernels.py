@@ -88,7 +88,7 @@ def paths(step: int, repeats: int) -> dict[str, Any]:
                      np.empty(n))  # fmt: skip
     opt = _chain_options(o, 2, False)
     none_x = (np.zeros(n + 1, dtype=np.int64), np.empty((0, 3)), 0)  # no shapes' rows
-    selector = SwarmSelector(o, 2, R, S, prio, coop, none_p, none_r)
+    selector = SwarmSelector(o, 2, R, S, prio, coop, none_p, none_r, False)
     backend = registry.resolve(o.solver)
     fns = {
         "one compiled call": lambda: K.select_batch(*args, *none_x, opt, out, 1, K.SELECT_BLOCK),

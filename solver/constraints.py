@@ -163,37 +163,12 @@ def discretisation_margin(options: Options, max_speed: Array, radius: Array, dim
                      for s, r in zip(np.ravel(max_speed), np.ravel(radius), strict=True)])  # fmt: skip
 
 
-def build_batch(
-    options: Options,
-    *,
-    position: Array,
-    velocity: Array,
-    preferred: Array,
-    radius: Array,
-    max_speed: Array,
-    priority: Array,
-    cooperative: NDArray[np.bool_],
-    nbr_index: NDArray[np.int64],
-    obs_pos: Array,
-    obs_radius: Array,
-    obs_valid: NDArray[np.bool_],
-    nbr_resp: Array | None = None,
-) -> ConstraintBatch:
-    """Constraint arrays for n agents, each with up to J neighbours and O obstacles.
-
-    The bodies ``position``, ``velocity``, ``preferred``, ``radius``, ``priority`` and
-    ``cooperative`` and ``max_speed`` are (m, ...) arrays; the first n (``nbr_index``
-    (n, J), indices into the bodies, -1 pads) are the agents whose rows are built. A
-    swarm passes itself (m = n); one request passes the agent and its neighbours (n = 1),
-    so both go through the same row rule (:func:`solver._geom_kernels.neighbor_rows`).
-    ``nbr_resp`` (n, J): explicit shares of the avoiding, NaN where none. Obstacles:
-    ``obs_*`` (n, O, d) or (n, O).
-    """
-    args = batch_args(options, position=position, velocity=velocity, preferred=preferred,
-                      radius=radius, max_speed=max_speed, priority=priority,
-                      cooperative=cooperative, nbr_index=nbr_index, obs_pos=obs_pos,
-                      obs_radius=obs_radius, obs_valid=obs_valid, nbr_resp=nbr_resp)  # fmt: skip
-    return batch_of(np.shape(position)[1], int(np.shape(obs_pos)[1]), batch_arrays(*args))
+def build_batch(options: Options, **bodies: Any) -> ConstraintBatch:
+    """Constraint arrays for n agents, each with up to J neighbours and O obstacles, from
+    :func:`batch_args`'s keywords (the bodies, neighbour indices and obstacles)."""
+    args = batch_args(options, **bodies)
+    return batch_of(np.shape(bodies["position"])[1], int(np.shape(bodies["obs_pos"])[1]),
+                    batch_arrays(*args))  # fmt: skip
 
 
 def batch_args(
@@ -212,8 +187,17 @@ def batch_args(
     obs_valid: NDArray[np.bool_],
     nbr_resp: Array | None = None,
 ) -> tuple[Any, ...]:
-    """The arguments of :func:`solver._geom_kernels.batch_arrays` for :func:`build_batch`'s
-    (the compiled whole-swarm selection takes the same ones)."""
+    """The arguments of :func:`solver._geom_kernels.batch_arrays` (and of the compiled
+    whole-swarm selection, which takes the same ones).
+
+    The bodies ``position``, ``velocity``, ``preferred``, ``radius``, ``priority`` and
+    ``cooperative`` and ``max_speed`` are (m, ...) arrays; the first n (``nbr_index``
+    (n, J), indices into the bodies, -1 pads) are the agents whose rows are built. A
+    swarm passes itself (m = n); one request passes the agent and its neighbours (n = 1),
+    so both go through the same row rule (:func:`solver._geom_kernels.neighbor_rows`).
+    ``nbr_resp`` (n, J): explicit shares of the avoiding, NaN where none. Obstacles:
+    ``obs_*`` (n, O, d) or (n, O).
+    """
     if options.method not in ("orca", "vo", "rvo"):
         raise ValueError(f"options.method: {options.method!r} has no half-space form")
     d = np.shape(position)[1]

@@ -712,11 +712,13 @@ def select_velocities(
     if _compiled_path(opts, bool(limited.size), backend):
         # The built-in chain alone: one compiled call builds and solves block by block.
         if neighbor_states is None and scene is None:
-            sel = SwarmSelector(opts, d, Rr, S, prio, coop, OP, OR).select(P, V, VP, idx)
+            selector = SwarmSelector(opts, d, Rr, S, prio, coop, OP, OR, backend is None)
+            sel = selector.select(P, V, VP, idx)
         else:
             t2 = time.perf_counter()
             kw = swarm_args(P, V, VP, Rr, S, prio, coop, idx, OP, OR, opts, neighbor_states)
             sel = _compiled_selection(batch_args(opts, **kw), opts, idx, n, d, t2,
+                                      _prepared(opts, n, d, backend is None),
                                       None if scene is None else (scene, P, V, Rr, S))  # fmt: skip
         if sel is not None:  # else the general path below brakes where an answer is not finite
             return replace(sel, neighbor_us=(t1 - t0) * 1e6)
@@ -752,22 +754,21 @@ def _compiled_path(opts: Options, limited: bool, backend: Backend | None) -> boo
 
 
 def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.int64], n: int,
-                        d: int, t0: float, shapes: tuple[Any, ...] | None = None,
-                        prepared: tuple[Any, ...] | None = None,
-                        ) -> SwarmSelection | None:  # fmt: skip
+                        d: int, t0: float, prepared: tuple[Any, ...],
+                        shapes: tuple[Any, ...] | None = None) -> SwarmSelection | None:  # fmt: skip
     """:func:`solver._kernels.select_batch` on :func:`batch_args`'s ``args`` (on all of
     numba's threads from ``PARALLEL_MIN_AGENTS`` agents), with the rows of the static
     shapes of ``shapes`` = (scene, positions, velocities, radii, speed limits) and their
     safe-horizon check (:func:`shape_horizons`); None when an answer is not finite
     (numerically degenerate input: the general path brakes those agents). ``prepared``:
-    :func:`_prepared` of these options when the caller keeps it."""
+    :func:`_prepared` of these options."""
     out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                      np.empty(n))  # fmt: skip
     tasks = threads() if parallel_for(n) else 1
     kernel = K.select_batch_parallel if tasks > 1 else K.select_batch
     # On several threads, blocks small enough for two per thread (load balance).
     block = K.SELECT_BLOCK if tasks == 1 else min(K.SELECT_BLOCK, max(16, -(-n // (2 * tasks))))
-    chain_opt, grid_first, x_start, x_rows = prepared or _prepared(opts, n, d)
+    chain_opt, grid_first, x_start, x_rows = prepared
     X = 0
     if shapes is not None:
         scene, P, V, Rr, S = shapes
@@ -790,10 +791,11 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
                           ("grid" if grid_first else "exact",) * n)  # fmt: skip
 
 
-def _prepared(opts: Options, n: int, d: int) -> tuple[Any, bool, NDArray[np.int64], Array]:
+def _prepared(opts: Options, n: int, d: int,
+              grid_first: bool) -> tuple[Any, bool, NDArray[np.int64], Array]:  # fmt: skip
     """What :func:`_compiled_selection` derives from the options alone: the chain's options,
-    whether the grid goes first, and the empty shapes' row lists of n agents."""
-    grid_first = registry.resolve(opts.solver) is None
+    whether the grid goes first (the ``grid`` backend), and the empty shapes' row lists of
+    n agents."""
     return (_chain_options(opts, d, grid_first), grid_first, np.zeros(n + 1, dtype=np.int64),
             np.empty((0, d + 1)))  # fmt: skip
 
@@ -805,8 +807,8 @@ class SwarmSelector:
     Build one with :func:`swarm_selector` (which says whether the swarm qualifies)."""
 
     def __init__(self, opts: Options, d: int, radii: Array, max_speeds: Array,
-                 priorities: Array, cooperative: NDArray[np.bool_], OP: Array,
-                 OR: Array) -> None:  # fmt: skip
+                 priorities: Array, cooperative: NDArray[np.bool_], OP: Array, OR: Array,
+                 grid_first: bool) -> None:  # fmt: skip
         n = len(radii)
         self.opts, self.n, self.d = opts, n, d
         self._static = (np.ascontiguousarray(radii, dtype=float),
@@ -816,7 +818,7 @@ class SwarmSelector:
         self._obstacles = (np.ascontiguousarray(OP, dtype=float).reshape(-1, d),
                            np.ascontiguousarray(OR, dtype=float).reshape(-1))  # fmt: skip
         self._args: dict[int, list[Any]] = {}
-        self._prepared = _prepared(opts, n, d)
+        self._prepared = _prepared(opts, n, d, grid_first)
 
     def _base(self, J: int) -> list[Any]:
         args = self._args.get(J)
@@ -847,7 +849,7 @@ class SwarmSelector:
             Rr, S = self._static[:2]
             args[13] = obstacle_reach(P, OP, OR, S, Rr, self.opts)
         return _compiled_selection(tuple(args), self.opts, idx, self.n, self.d, t0,
-                                   prepared=self._prepared)  # fmt: skip
+                                   self._prepared)  # fmt: skip
 
 
 def swarm_selector(
@@ -871,9 +873,8 @@ def swarm_selector(
     limits = [np.nan_to_num(np.asarray(a, dtype=float)) for a in
               (max_turn_rates, min_speeds, max_climb_angles) if a is not None]  # fmt: skip
     limited = any(bool(np.any(a > 0)) for a in limits)
-    if as_scene(shapes, dim) is not None or not _compiled_path(
-        options, limited, registry.resolve(options.solver)
-    ):
+    backend = registry.resolve(options.solver)
+    if as_scene(shapes, dim) is not None or not _compiled_path(options, limited, backend):
         return None
     no_obstacles = obstacles is None or len(obstacles) == 0
     return SwarmSelector(
@@ -881,7 +882,7 @@ def swarm_selector(
         np.ones(n) if priorities is None else priorities,
         np.ones(n, dtype=bool) if cooperative is None else cooperative,
         np.zeros((0, dim)) if no_obstacles else obstacles,
-        np.zeros(0) if no_obstacles else obstacle_radii,
+        np.zeros(0) if no_obstacles else obstacle_radii, backend is None,
     )  # fmt: skip
 
 
