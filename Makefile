@@ -40,9 +40,10 @@ test: $(VENV)/.installed-dev chromium
 	$(VENV)/bin/mypy
 	# Two passes: first every computing test and every wall-clock measurement, one at a
 	# time; then the real-time tests (flights, live servers, browsers), which mostly wait,
-	# four side by side.
+	# four side by side, each with one numba thread (OpenMP's threads spin between
+	# parallel loops: four processes' spinning threads would starve the real-time ones).
 	$(PY) -m pytest -m "not slow or serial"
-	$(PY) -m pytest -m "slow and not serial" -n 4
+	NUMBA_NUM_THREADS=1 $(PY) -m pytest -m "slow and not serial" -n 4
 
 lint: $(VENV)/.installed-dev
 	$(VENV)/bin/ruff check .
