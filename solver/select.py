@@ -42,7 +42,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _kernels as K
-from . import _obstacle_kernels as OK
 from ._geom_kernels import min_time_to_contact
 from .backends import registry
 from .backends.base import Backend, BackendResult
@@ -179,44 +178,25 @@ def _scene_horizons(batch: ConstraintBatch, out: Any, options: Options) -> None:
     """:func:`shape_horizons` of a batch with shapes' rows (:func:`add_scene_rows`)."""
     assert batch.scene is not None
     assert batch.scene_pos is not None and batch.scene_radius is not None
-
-    def missed(v: Array) -> NDArray[np.bool_]:
-        a, b = batch.scene_rows
-        miss = np.zeros(batch.n, dtype=np.bool_)
-        if b > a:
-            OK.rows_missed(batch.normals, batch.offsets, v, a, b, 1e-9, miss)
-        return miss
-
-    shape_horizons(batch.scene, batch.scene_pos, batch.scene_radius, missed, out, options)
+    shape_horizons(batch.scene, batch.scene_pos, batch.scene_radius, out, options)
 
 
-def shape_horizons(scene: Any, pos: Array, radius: Array, missed: Any, out: Any,
-                   options: Options) -> None:  # fmt: skip
+def shape_horizons(scene: Any, pos: Array, radius: Array, out: Any, options: Options) -> None:
     """Polygons, boxes, polytopes and the ground count in the safe horizon too: the first
     contact of each answer's straight motion with them; an ``optimal``/``grid`` answer
     that touches one before the obstacle horizon is only ``relaxed``. ``pos``/``radius``:
-    the agents and their radii plus margin; ``missed(v)``: which answers miss one of
-    their shapes' rows; ``out``: the chain's answers (a :class:`ChainOut`), updated."""
-    n = len(pos)
-    touch = None
-    if options.time_horizon <= options.obstacle_tau:
-        # An answer that meets its shapes' rows is clear of them for the obstacle horizon
-        # (each row excludes its edge's or face's whole truncated VO; shapes without rows
-        # are out of reach): only the answers that miss a row need the contact check.
-        miss = missed(out.v)
-        # Not for an agent already touching a shape (RVO2's rows then only push it out,
-        # and one inside a polygon has none): its answers are checked as well.
-        touch = scene.touching(pos, radius)
-        miss |= touch
-        rows = np.flatnonzero(miss)
-        if rows.size == 0:
-            return
-    else:
-        rows = np.arange(n)
+    the agents and their radii plus margin; ``out``: the chain's answers (a
+    :class:`ChainOut`), updated.
+
+    Every answer is checked, also one that meets all its shapes' rows: a shape within
+    reach can have no row (RVO2's "already covered" test drops an edge whose VO an
+    earlier row seems to cover, and the answer may still reach it).
+    :meth:`Scene.contact_times` reads only the agents with an edge facing them within
+    reach and those already touching a shape."""
+    rows = np.arange(len(pos))
     v = out.v[rows]
     v[~np.all(np.isfinite(v), axis=1)] = 0.0
-    t = scene.contact_times(pos[rows], v, radius[rows], options.time_horizon,
-                            None if touch is None else touch[rows])  # fmt: skip
+    t = scene.contact_times(pos[rows], v, radius[rows], options.time_horizon)
     out.horizon[rows] = np.minimum(out.horizon[rows], t)
     short = rows[t < options.obstacle_tau * (1.0 - 1e-3)]
     claims = (out.status[short] == K.STATUS_OPTIMAL) | (out.status[short] == K.STATUS_GRID)
@@ -778,14 +758,7 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
     if not np.isfinite(out.v).all():
         return None
     if shapes is not None:
-
-        def missed(v: Array) -> NDArray[np.bool_]:
-            miss = np.empty(n, dtype=np.bool_)
-            OK.rows_missed_lists(x_start, x_rows, v, 1e-9, miss)
-            return miss
-
-        shape_horizons(scene, np.asarray(P, dtype=float).reshape(n, d), padded, missed, out,
-                       opts)  # fmt: skip
+        shape_horizons(scene, np.asarray(P, dtype=float).reshape(n, d), padded, out, opts)
     return SwarmSelection(out.v, out.status, out.fail, idx, 0.0, 0.0,
                           (time.perf_counter() - t0) * 1e6, out.horizon,
                           ("grid" if grid_first else "exact",) * n)  # fmt: skip
