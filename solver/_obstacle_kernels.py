@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import njit, prange
 
 RVO_EPSILON = 1e-5  # RVO2's Definitions.h
 
@@ -597,36 +597,75 @@ def build_grid(point, nxt, x0, y0, h, NX, NY):
     return start, ent_id, ent_pt, ring, ent_code
 
 
-@njit
-def polygon_lines(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid):
+def _polygon_lines(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid,
+                   tasks):  # fmt: skip
     """RVO2's obstacle rows of every agent, from the obstacle neighbours of
     :func:`neighbor_lists` (same ``tree``, ``grid``): rows[start[i]:start[i + 1]] are agent
-    i's, each (normal x, normal y, offset)."""
+    i's, each (normal x, normal y, offset).
+
+    ``tasks`` runs of consecutive agents share the work out, each writing its rows into a
+    region of its own (a run whose rows overflow it is redone once the row counts are
+    known); then the regions are joined. The same answer for any number of tasks."""
     n = P.shape[0]
-    nb_start, ids = neighbor_lists(P, radius, max_speed, tau, point, nxt, tree, grid)
-    w = 1
+    T = max(1, min(tasks, n))
+    cap = max(64, 4 * ((n + T - 1) // T))
+    region = np.empty((T, cap, 3))
+    cnt = np.zeros(n, dtype=np.int64)
+    need = np.zeros(T, dtype=np.int64)
+    for t in prange(T):
+        need[t] = _lines_of_run(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev,
+                                tree, grid, t * n // T, (t + 1) * n // T, cnt, region[t],
+                                0)  # fmt: skip
+    start = np.zeros(n + 1, dtype=np.int64)
     for i in range(n):
+        start[i + 1] = start[i] + cnt[i]
+    rows = np.empty((start[n], 3))
+    for t in range(T):
+        lo = t * n // T
+        if need[t] <= cap:
+            rows[start[lo] : start[lo] + need[t]] = region[t, : need[t]]
+        else:
+            _lines_of_run(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree,
+                          grid, lo, (t + 1) * n // T, cnt, rows, start[lo])  # fmt: skip
+    return start, rows
+
+
+@njit
+def _lines_of_run(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid,
+                  lo, hi, cnt, out, at):  # fmt: skip
+    """:func:`polygon_lines` of agents lo..hi - 1: their row counts into cnt, their rows
+    into out[at:] while it has room; returns how many rows they have."""
+    nb_start, ids = neighbor_lists(P[lo:hi], radius[lo:hi], max_speed[lo:hi], tau, point, nxt,
+                                   tree, grid)  # fmt: skip
+    w = 1
+    for i in range(hi - lo):
         w = max(w, nb_start[i + 1] - nb_start[i])
     lp = np.empty((w, 2))
     ld = np.empty((w, 2))
-    start = np.zeros(n + 1, dtype=np.int64)
-    rows = np.empty((max(ids.shape[0], 1), 3))  # at most one row per neighbour
-    used = 0
-    for i in range(n):
-        c = nb_start[i + 1] - nb_start[i]
+    u = at
+    for i in range(lo, hi):
+        c = nb_start[i - lo + 1] - nb_start[i - lo]
+        k = 0
         if c > 0:
-            cnt = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
-                                       unit_dir, convex, nxt, prev,
-                                       ids[nb_start[i] : nb_start[i + 1]], c, lp, ld)  # fmt: skip
-            for k in range(cnt):
-                nx = -ld[k, 1]
-                ny = ld[k, 0]
-                rows[used, 0] = nx
-                rows[used, 1] = ny
-                rows[used, 2] = nx * lp[k, 0] + ny * lp[k, 1]
-                used += 1
-        start[i + 1] = used
-    return start, rows
+            k = agent_obstacle_lines(P[i, 0], P[i, 1], V[i, 0], V[i, 1], radius[i], tau, point,
+                                     unit_dir, convex, nxt, prev,
+                                     ids[nb_start[i - lo] : nb_start[i - lo + 1]], c, lp,
+                                     ld)  # fmt: skip
+        cnt[i] = k
+        for j in range(k):
+            if u + j < out.shape[0]:
+                nx = -ld[j, 1]
+                ny = ld[j, 0]
+                out[u + j, 0] = nx
+                out[u + j, 1] = ny
+                out[u + j, 2] = nx * lp[j, 0] + ny * lp[j, 1]
+        u += k
+    return u - at
+
+
+#: The same kernel on one thread and over all of numba's threads (one answer).
+polygon_lines = njit(_polygon_lines)
+polygon_lines_parallel = njit(parallel=True)(_polygon_lines)
 
 
 @njit
@@ -1063,6 +1102,146 @@ def polygon_touching(P, radius, grid, owner, lo, hi, cell_start_q, cell_q, out):
                     hit = True
                     break
         out[a] = hit
+
+
+@njit(inline="always")
+def _first_touch_segment(px, py, vx, vy, lim, ax, ay, bx, by, tmax):
+    """The first time in [0, tmax] at which the centre p + v t, approaching, comes within
+    ``lim`` of the segment a-b (0 when it already is; inf when it does not): the earlier
+    of the end points' circles (a quadratic) and the two lines parallel to the segment at
+    ``lim`` (the interior, where the foot of the perpendicular lies on the segment;
+    entering the band across an end meets that end's circle first)."""
+    best = np.inf
+    vv = vx * vx + vy * vy
+    lim_sq = lim * lim
+    for k in range(2):
+        qx = (px - ax) if k == 0 else (px - bx)
+        qy = (py - ay) if k == 0 else (py - by)
+        b = qx * vx + qy * vy
+        c = qx * qx + qy * qy - lim_sq
+        if b < 0.0 and vv > 0.0:
+            disc = b * b - vv * c
+            if disc >= 0.0:
+                # The smaller root, in the form without cancellation.
+                t = c / (-b + math.sqrt(disc)) if c > 0.0 else 0.0
+                if t < best:
+                    best = t
+    ex = bx - ax
+    ey = by - ay
+    L = math.sqrt(ex * ex + ey * ey)
+    if L > 0.0:
+        nx = -ey / L
+        ny = ex / L
+        s0 = (px - ax) * nx + (py - ay) * ny
+        sv = vx * nx + vy * ny
+        if s0 * sv < 0.0:
+            t = max(abs(s0) - lim, 0.0) / abs(sv)
+            u = ((px + vx * t - ax) * ex + (py + vy * t - ay) * ey) / (L * L)
+            if 0.0 <= u <= 1.0 and t < best:
+                best = t
+    return best if best <= tmax else np.inf
+
+
+def _polygon_horizons(P, V, radius, horizon, short, claims, weaker, grid, owner, lo, hi,
+                      cell_start_q, cell_q, out_h, out_status, tasks):  # fmt: skip
+    """The safe-horizon check of answers V among polygons, in place: out_h[i] (the answer's
+    safe horizon) becomes at most the first time [s] within ``horizon`` at which the disc
+    of ``radius[i]`` at P[i] moving at V[i] (0 when not finite) reaches a polygon edge, and
+    an answer whose status is one of ``claims`` (codes) becomes ``weaker`` when that time
+    is below ``short`` [s]. ``tasks`` runs of consecutive agents share the work out.
+
+    The time is exact, at the full radius (never later than the rule of
+    :class:`solver.obstacles.ShapeContacts`, nearer than radius (1 - 1e-9), finds
+    contact): 0 for an agent that touches a shape at the start (:func:`polygon_touching`,
+    with its arguments ``owner`` ... ``cell_q``; inside a solid polygon included: an agent
+    outside them enters one only across an edge), else the earliest over the edges filed
+    in the grid's cells that the swept disc's bounding box covers (each taken once, in
+    the first cell of that block it is filed in) of :func:`_first_touch_segment`.
+    ``grid``: :meth:`solver.obstacles.ObstacleSet2D.kernel_args`'s (any cell size). A
+    radius that is not positive and finite, or a position that is not finite, touches
+    nothing."""
+    n = P.shape[0]
+    T = max(1, min(tasks, n))
+    touch = np.zeros(n, dtype=np.bool_)
+    for t in prange(T):
+        a0 = t * n // T
+        a1 = (t + 1) * n // T
+        polygon_touching(P[a0:a1], radius[a0:a1], grid, owner, lo, hi, cell_start_q, cell_q,
+                         touch[a0:a1])  # fmt: skip
+        _horizons_of_run(P, V, radius, horizon, short, claims, weaker, grid, touch, a0, a1,
+                         out_h, out_status)  # fmt: skip
+
+
+@njit
+def _horizons_of_run(P, V, radius, horizon, short, claims, weaker, grid, touch, a0, a1, out_h,
+                     out_status):  # fmt: skip
+    """:func:`polygon_horizons` of agents a0..a1 - 1 (``touch``: whether each touches a
+    shape at the start)."""
+    grid_f, grid_i, cell_start, ent_id, ent_pt, ring, ent_code = grid
+    x0 = grid_f[0]
+    y0 = grid_f[1]
+    h = grid_f[2]
+    NX = grid_i[0]
+    NY = grid_i[1]
+    for a in range(a0, a1):
+        px = P[a, 0]
+        py = P[a, 1]
+        vx = V[a, 0]
+        vy = V[a, 1]
+        if not (math.isfinite(vx) and math.isfinite(vy)):
+            vx = 0.0
+            vy = 0.0
+        r = radius[a]
+        best = np.inf
+        if touch[a]:
+            best = 0.0
+        elif NX > 0 and r > 0.0 and math.isfinite(r) and math.isfinite(px) and math.isfinite(py):
+            pad = r * (1.0 + 1e-9) + grid_f[3]
+            qx = px + vx * horizon
+            qy = py + vy * horizon
+            fx = _cell((px - x0) / h, NX)
+            fy = _cell((py - y0) / h, NY)
+            # The sweep's bounding box (an edge whose box misses it is not reached); none
+            # when no edge is filed within ring cells of the agent's.
+            sweep = math.sqrt(vx * vx + vy * vy) * horizon + pad
+            far = 0 <= fx < NX and 0 <= fy < NY and (ring[fx * NY + fy] - 2) * h > sweep
+            bx0 = min(px, qx) - pad
+            bx1 = max(px, qx) + pad
+            by0 = min(py, qy) - pad
+            by1 = max(py, qy) + pad
+            ix0 = max(_cell((bx0 - x0) / h, NX), 0)
+            ix1 = -1 if far else min(_cell((bx1 - x0) / h, NX), NX - 1)
+            iy0 = max(_cell((by0 - y0) / h, NY), 0)
+            iy1 = min(_cell((by1 - y0) / h, NY), NY - 1)
+            if iy1 < iy0:
+                ix1 = -1
+            for ix in range(ix0, ix1 + 1):
+                for k in range(cell_start[ix * NY + iy0], cell_start[ix * NY + iy1 + 1]):
+                    code = ent_code[k]
+                    if not (
+                        (((code & 2) != 0) | (ix == ix0))
+                        & (((code & 1) != 0) | (code >> 2 == iy0))
+                        & (min(ent_pt[k, 0], ent_pt[k, 2]) <= bx1)
+                        & (max(ent_pt[k, 0], ent_pt[k, 2]) >= bx0)
+                        & (min(ent_pt[k, 1], ent_pt[k, 3]) <= by1)
+                        & (max(ent_pt[k, 1], ent_pt[k, 3]) >= by0)
+                    ):
+                        continue
+                    t = _first_touch_segment(px, py, vx, vy, r, ent_pt[k, 0], ent_pt[k, 1],
+                                             ent_pt[k, 2], ent_pt[k, 3], horizon)  # fmt: skip
+                    if t < best:
+                        best = t
+        if best < out_h[a]:
+            out_h[a] = best
+        if best < short:
+            for c in claims:
+                if out_status[a] == c:
+                    out_status[a] = weaker
+
+
+#: The same kernel on one thread and over all of numba's threads (one answer).
+polygon_horizons = njit(_polygon_horizons)
+polygon_horizons_parallel = njit(parallel=True)(_polygon_horizons)
 
 
 # ------------------------------------------------------- RVO2's obstacle tree building

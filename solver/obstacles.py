@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import _obstacle_kernels as OK
+from .neighbors import parallel_for, threads
 from .types import Obstacle, Options, positive, vector
 
 Array = NDArray[np.float64]
@@ -436,35 +437,46 @@ class ObstacleSet2D:
         return tree, self._grid(reach if use else None)
 
     def _grid(self, reach: Array | None) -> tuple[Any, ...]:
-        # Cells about as wide as the largest range (a power of two, so that calls with
-        # nearly the same ranges share one grid), at most ~4 per edge plus 4,096.
+        """The edge grid for agents whose ranges are ``reach`` [m] (:meth:`_grid_of` of the
+        largest positive, finite one; ``None``: none, an empty grid)."""
         m = self.num_vertices
         r = float(np.max(reach)) if reach is not None and m and np.size(reach) else math.nan
         if not (math.isfinite(r) and r > 0.0) and reach is not None and m:
             ok = np.asarray(reach, dtype=float)
             ok = ok[np.isfinite(ok) & (ok > 0.0)]
             r = float(ok.max()) if ok.size else math.nan
-        if not (math.isfinite(r) and r > 0.0):
+        return self._grid_of(r)
+
+    def _grid_of(self, r: float) -> tuple[Any, ...]:
+        # Cells about as wide as the range r (a power of two, so that calls with nearly
+        # the same ranges share one grid), at most ~4 per edge plus 4,096.
+        if not (math.isfinite(r) and r > 0.0) or not self.num_vertices:
             z = np.zeros(0, dtype=np.int64)
             return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64), z,
                     np.zeros((0, 4)), z, z)  # fmt: skip
+        h0 = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
+        got = self._grids.get(h0)
+        if got is not None:
+            return got
         assert self._extent is not None
         lo, hi = self._extent
-        h = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
-        cap = 4 * m + 4_096
+        h = h0
+        cap = 4 * self.num_vertices + 4_096
         while True:
             nx, ny = int((hi[0] - lo[0]) / h) + 3, int((hi[1] - lo[1]) / h) + 3
             if nx * ny <= cap:
                 break
             h *= 2.0
-        got = self._grids.get(h)
+        for g in self._grids.values():  # the cap widened another size to this one
+            if g[0][2] == h:
+                got = g
         if got is None:
             x0, y0 = float(lo[0]) - h, float(lo[1]) - h
             got = (np.array([x0, y0, h, 1e-10 * self._scale]), np.array([nx, ny], dtype=np.int64),
                    *OK.build_grid(self.point, self.next, x0, y0, h, nx, ny))  # fmt: skip
-            if len(self._grids) >= 4:
-                self._grids.clear()
-            self._grids[h] = got
+        if len(self._grids) >= 8:
+            self._grids.clear()
+        self._grids[h0] = got
         return got
 
     def touching(self, P: Array, radius: Array) -> NDArray[np.bool_]:
@@ -480,10 +492,14 @@ class ObstacleSet2D:
         out = np.zeros(P.shape[0], dtype=np.bool_)
         if P.shape[0] == 0 or self.num_vertices == 0:
             return out
-        grid = self._grid(R)
+        self._touching(P, R, self._grid(R), out)
+        return out
+
+    def _touching_args(self, grid: tuple[Any, ...]) -> tuple[Any, ...]:
+        """The polygons' arguments of :func:`solver._obstacle_kernels.polygon_touching` after
+        ``grid`` (one of :meth:`_grid`'s, with cells): owners, boxes and the grid's per-cell
+        lists of solid polygons (built once per cell size)."""
         nx, ny = int(grid[1][0]), int(grid[1][1])
-        if nx == 0:  # no radius is positive and finite: nothing is touched
-            return out
         h = float(grid[0][2])
         cells = self._solid_cells.get(h)
         if cells is None:
@@ -493,21 +509,78 @@ class ObstacleSet2D:
             if len(self._solid_cells) >= 4:
                 self._solid_cells.clear()
             self._solid_cells[h] = cells
-        OK.polygon_touching(P, R, grid, self.owner, self.box_lo, self.box_hi, *cells, out)
-        return out
+        return (self.owner, self.box_lo, self.box_hi, *cells)
+
+    def _touching(self, P: Array, R: Array, grid: tuple[Any, ...], out: NDArray[np.bool_]) -> None:
+        """:meth:`touching` through ``grid`` (one of :meth:`_grid`'s), into ``out``."""
+        if int(grid[1][0]) == 0:  # no radius is positive and finite: nothing is touched
+            out[:] = False
+            return
+        OK.polygon_touching(P, R, grid, *self._touching_args(grid), out)
+
+    def _sweep_grid(self, V: Array, R: Array, horizon: float) -> tuple[Any, ...]:
+        """A grid (:meth:`_grid`) with cells about as wide as the longest sweep, radius +
+        speed * horizon (bounded above by the largest component times sqrt 2: one cheap
+        reduction)."""
+        fast = float(np.abs(V).max(initial=0.0))
+        if not math.isfinite(fast):  # the kernels take such a velocity as 0 or as no motion
+            fast = float(np.abs(V[np.isfinite(V)]).max(initial=0.0))
+        big = float(R.max(initial=0.0))
+        if not math.isfinite(big):  # such a radius touches nothing
+            big = float(R[np.isfinite(R)].max(initial=0.0))
+        return self._grid_of(big + fast * math.sqrt(2.0) * horizon)
+
+    def contact_times(self, P: Array, V: Array, radius: Array, horizon: float) -> Array:
+        """Per agent, the first time [s] within ``horizon`` at which a disc of ``radius``
+        (n,) at ``P`` (n, 2) moving at ``V`` (n, 2) touches an edge or is inside a solid
+        polygon (0 when it is at the start), inf when it does not: exact, in one compiled
+        pass over the edge grid (:meth:`clip_horizons`'s)."""
+        n = np.shape(P)[0]
+        t = np.full(n, math.inf)
+        self.clip_horizons(P, V, radius, horizon, -math.inf, (-1,), -1, t,
+                           np.zeros(n, dtype=np.int64))  # fmt: skip
+        return t
+
+    def clip_horizons(self, P: Array, V: Array, radius: Array, horizon: float, short: float,
+                      claims: tuple[int, ...], weaker: int, out_h: Array,
+                      out_status: IntArray) -> None:  # fmt: skip
+        """The safe-horizon check of the answers ``V`` in place, in one compiled pass
+        (:func:`solver._obstacle_kernels.polygon_horizons`, on all of numba's threads from
+        ``PARALLEL_MIN_AGENTS`` agents): each answer's safe horizon ``out_h`` becomes at
+        most its first contact with an edge within ``horizon`` (0 when it touches one or
+        is inside a solid polygon; an answer that is not finite counts as 0 m/s), and one
+        whose status is in ``claims`` becomes ``weaker`` when that time is below ``short``
+        [s]."""
+        P = np.ascontiguousarray(P, dtype=float)
+        V = np.ascontiguousarray(V, dtype=float)
+        R = np.ascontiguousarray(radius, dtype=float)
+        n = P.shape[0]
+        if n == 0 or self.num_vertices == 0 or not horizon > 0:
+            return
+        grid = self._sweep_grid(V, R, horizon)
+        if int(grid[1][0]) == 0:
+            return
+        tasks = threads() if parallel_for(n) else 1
+        kernel = OK.polygon_horizons_parallel if tasks > 1 else OK.polygon_horizons
+        kernel(P, V, R, float(horizon), float(short), claims, weaker, grid,
+               *self._touching_args(grid), out_h, out_status, tasks)  # fmt: skip
 
     def row_lists(
         self, P: Array, V: Array, radius: Array, max_speed: Array, tau: float
     ) -> tuple[IntArray, Array]:
         """RVO2's obstacle rows of every agent: agent i's are rows[start[i]:start[i + 1]],
-        (normal x, normal y, offset) each. Returns (start, rows)."""
+        (normal x, normal y, offset) each. Returns (start, rows). On all of numba's threads
+        from ``PARALLEL_MIN_AGENTS`` agents (the same rows)."""
         radius = np.ascontiguousarray(radius, dtype=float)
         max_speed = np.ascontiguousarray(max_speed, dtype=float)
         tree, grid = self.kernel_args(tau * max_speed + radius)
-        start, rows = OK.polygon_lines(
+        n = np.shape(P)[0]
+        tasks = threads() if parallel_for(n) else 1
+        kernel = OK.polygon_lines_parallel if tasks > 1 else OK.polygon_lines
+        start, rows = kernel(
             np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(V, dtype=float), radius,
             max_speed, float(tau), self.point, self.unit_dir, self.convex, self.next, self.prev,
-            tree, grid,
+            tree, grid, tasks,
         )  # fmt: skip
         return start, rows
 
@@ -683,14 +756,11 @@ class Scene:
             self._contacts = ShapeContacts(self)
         return self._contacts
 
-    def contact_times(
-        self, P: Array, V: Array, radius: Array, horizon: float,
-        touching: NDArray[np.bool_] | None = None,
-    ) -> Array:  # fmt: skip
+    def contact_times(self, P: Array, V: Array, radius: Array, horizon: float) -> Array:
         """Per agent, the first time [s] within ``horizon`` at which a ball of ``radius``
         (n,) at ``P`` (n, d) moving at ``V`` (n, d) touches a shape; inf when none does.
-        Bisection (to 2.5e-4 of the horizon) on the exact straight-motion check.
-        ``touching``: :meth:`touching` of these agents when the caller has it already."""
+        Polygons: exact (:meth:`ObstacleSet2D.contact_times`); 3D shapes: bisection (to
+        2.5e-4 of the horizon) on the exact straight-motion check."""
         n = len(P)
         t = np.full(n, math.inf)
         if n == 0 or self.empty or not horizon > 0:
@@ -699,22 +769,10 @@ class Scene:
         V = np.ascontiguousarray(V, dtype=float)
         R = np.ascontiguousarray(radius, dtype=float)
 
+        if self.set2d is not None:
+            return self.set2d.contact_times(P, V, R, horizon)
         rows = np.arange(n)
-        if self.set2d is not None and self.set3d is None:
-            # Only agents with an edge facing them within reach (|v| horizon + radius, by
-            # RVO2's compiled obstacle-tree query) can touch one: most agents skip the rest.
-            # That query takes only edges an agent is outside of: one that already touches
-            # a polygon (inside it, on a vertex or an edge's line) is checked too.
-            speed = np.linalg.norm(V, axis=1)
-            facing = self.set2d.neighbor_counts(P, R, speed, float(horizon)) > 0
-            rest = np.flatnonzero(~facing)
-            if rest.size:
-                hit = touching[rest] if touching is not None else self.touching(P[rest], R[rest])
-                facing[rest[hit]] = True
-            rows = rows[facing]
-            if rows.size == 0:
-                return t
-        Pr, Vr, Rr = P[rows], V[rows], R[rows]
+        Pr, Vr, Rr = P, V, R
         contacts = self.contacts
         T = np.full(rows.size, float(horizon))
 

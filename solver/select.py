@@ -189,18 +189,27 @@ def shape_horizons(scene: Any, pos: Array, radius: Array, out: Any, options: Opt
     :class:`ChainOut`), updated.
 
     Every answer is checked, also one that meets all its shapes' rows: a shape within
-    reach can have no row (RVO2's "already covered" test drops an edge whose VO an
-    earlier row seems to cover, and the answer may still reach it).
-    :meth:`Scene.contact_times` reads only the agents with an edge facing them within
-    reach and those already touching a shape."""
-    rows = np.arange(len(pos))
-    v = out.v[rows]
-    v[~np.all(np.isfinite(v), axis=1)] = 0.0
-    t = scene.contact_times(pos[rows], v, radius[rows], options.time_horizon)
-    out.horizon[rows] = np.minimum(out.horizon[rows], t)
-    short = rows[t < options.obstacle_tau * (1.0 - 1e-3)]
-    claims = (out.status[short] == K.STATUS_OPTIMAL) | (out.status[short] == K.STATUS_GRID)
-    out.status[short[claims]] = K.STATUS_RELAXED
+    reach can have no row. RVO2 adds none for an edge when the velocity lies nearest a
+    leg that points into the neighbouring edge (a "foreign" leg), counting on that edge's
+    row, and at a convex corner both edges can defer to each other: an agent aimed at a
+    block's corner then has no row at all (RVO2 2.0.3 too; see
+    tests/solver/test_shape_horizon.py). Among polygons the check is exact and one compiled
+    pass (:meth:`ObstacleSet2D.clip_horizons`); 3D shapes: :meth:`Scene.contact_times`."""
+    short = options.obstacle_tau * (1.0 - 1e-3)
+    if scene.set2d is not None:
+        scene.set2d.clip_horizons(pos, out.v, radius, options.time_horizon, short,
+                                  (K.STATUS_OPTIMAL, K.STATUS_GRID), K.STATUS_RELAXED,
+                                  out.horizon, out.status)  # fmt: skip
+        return
+    v = out.v
+    if not np.isfinite(v).all():
+        v = np.where(np.isfinite(v).all(axis=1)[:, None], v, 0.0)
+    t = scene.contact_times(pos, v, radius, options.time_horizon)
+    np.minimum(out.horizon, t, out=out.horizon)
+    few = np.flatnonzero(t < short)
+    if few.size:
+        claims = (out.status[few] == K.STATUS_OPTIMAL) | (out.status[few] == K.STATUS_GRID)
+        out.status[few[claims]] = K.STATUS_RELAXED
 
 
 def _backend_answer(cs: ConstraintSet, backend: Backend, notes: list[str] | None) -> Array | None:

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from solver import Agent, Options, select_velocities, select_velocity
+from solver import _kernels as K
 from solver.obstacles import Box, Ground, Polygon, Scene
 
 
@@ -97,3 +98,34 @@ def test_boxes_in_3d_by_brute_force() -> None:
     true_t = _contact_time_by_sampling(scene, agent.position, sel.velocity, 0.5, 10.0)
     assert sel.status.value == "optimal"
     assert abs(sel.safe_horizon_s - true_t) <= 3e-3 and 3.49 <= true_t <= 3.51
+
+
+def test_an_agent_aimed_at_a_corner_with_no_row_is_not_optimal() -> None:
+    # At a convex corner both edges' velocity obstacles defer to the other ("foreign"
+    # legs), so RVO2's obstacle ORCA gives this agent no row at all (the pyrvo wheel,
+    # RVO2 2.0.3, too: 0 ORCA lines with both edges as obstacle neighbours). The answer
+    # is the preferred velocity, straight at the block; the contact check catches it.
+    import pyrvo
+
+    block = Polygon(((2.0, 2.0), (4.0, 2.0), (4.0, 4.0), (2.0, 4.0)))
+    sim = pyrvo.RVOSimulator(0.1, 15.0, 10, 6.0, 6.0, 1.0, 3.0)
+    sim.add_obstacle(list(block.vertices))
+    sim.process_obstacles()
+    a = sim.add_agent((1.0, 0.0))
+    sim.set_agent_velocity(a, (1.0, 2.0))
+    sim.set_agent_pref_velocity(a, (1.0, 2.0))
+    sim.do_step()
+    assert sim.get_agent_num_obstacle_neighbors(a) == 2 and sim.get_agent_num_orca_lines(a) == 0
+    agent = Agent(position=(1.0, 0.0), velocity=(1.0, 2.0), preferred_velocity=(1.0, 2.0),
+                  radius=1.0, max_speed=3.0)  # fmt: skip
+    opts = Options(time_horizon=6.0, obstacle_time_horizon=6.0, time_step=0.1,
+                   safety_margin=0.0)  # fmt: skip
+    sel = select_velocity(agent, (), [block], opts)
+    assert sel.velocity == (1.0, 2.0) and sel.status.value == "relaxed"
+    # It touches the corner's circle: |(1 + t, 2 t) - (2, 2)|^2 = 5 (1 - t)^2 = 1.
+    t = 1.0 - 1.0 / math.sqrt(5.0)
+    assert abs(sel.safe_horizon_s - t) < 1e-6
+    sw = select_velocities(np.array([[1.0, 0.0]]), np.array([[1.0, 2.0]]),
+                           np.array([[1.0, 2.0]]), np.array([1.0]), np.array([3.0]),
+                           options=opts, shapes=[block])  # fmt: skip
+    assert sw.status[0] == K.STATUS_RELAXED and abs(sw.safe_horizon[0] - t) < 1e-6
