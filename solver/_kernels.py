@@ -43,6 +43,7 @@ from ._geom_kernels import (
     vo_hit,
 )
 from ._jit import njit, prange
+from ._obstacle_kernels import _horizons_of_run, _join_runs, _lines_of_run, polygon_touching
 
 EPS = 1e-10  # feasibility tolerance of a half-space [m/s]
 EPS_PAR = 1e-12  # squared sine under which two directions count as parallel
@@ -930,34 +931,93 @@ def _select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, res
     ``block`` agents; ``tasks`` runs of consecutive blocks share the work out (one set of
     buffers each). Blocks are independent, so the answer is the same for any block size
     and any number of tasks and threads."""
-    n, J = idx.shape
-    d = pos.shape[1]
-    O = obs_pos.shape[1]
+    n = idx.shape[0]
     B = max(1, block)
     blocks = (n + B - 1) // B
     tasks = max(1, min(tasks, blocks))
     for t in prange(tasks):
-        bufs = batch_buffers(B, d, O, J, X)
-        work = chain_buffers(bufs[0].shape[1], d)
-        for c in range(t * blocks // tasks, (t + 1) * blocks // tasks):
-            lo = c * B
-            hi = min(n, lo + B)
-            m = hi - lo
-            fill_batch(bufs, method, pos, vel, pref, radius, speed, margin, prio, coop,
-                       resp[lo:hi], idx[lo:hi], obs_pos[lo:hi], obs_radius[lo:hi],
-                       obs_valid[lo:hi], limits, tau, obstacle_tau, dt, accel, weights, x_start,
-                       x_rows, lo)  # fmt: skip
-            N, b, count, nlim, nhard, C, R, nb, W, P0, V0, P, V, RR, TAU, ALPHA, vc, MG, _ = bufs
-            chain_rows(d, QPArrays(N[:m], b[:m], count[:m], nlim[:m], nhard[:m]),
-                       BallArrays(C[:m], R[:m], nb[:m]), GoalArrays(W[:m], P0[:m], V0[:m]),
-                       VOArrays(P[:m], V[:m], RR[:m], TAU[:m], ALPHA[:m], vc[:m], MG[:m]), opt,
-                       ChainOut(out.v[lo:hi], out.status[lo:hi], out.fail[lo:hi],
-                                out.horizon[lo:hi]), work)  # fmt: skip
+        _select_blocks(t * blocks // tasks, (t + 1) * blocks // tasks, B, method, pos, vel, pref,
+                       radius, speed, margin, prio, coop, resp, idx, obs_pos, obs_radius,
+                       obs_valid, limits, tau, obstacle_tau, dt, accel, weights, x_start, x_rows,
+                       X, opt, out)  # fmt: skip
+
+
+@njit
+def _select_blocks(c0, c1, B, method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+                   obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel, weights,
+                   x_start, x_rows, X, opt, out):  # fmt: skip
+    """:func:`select_batch`'s blocks c0..c1 - 1 of B agents, on one set of buffers."""
+    n, J = idx.shape
+    d = pos.shape[1]
+    O = obs_pos.shape[1]
+    bufs = batch_buffers(B, d, O, J, X)
+    work = chain_buffers(bufs[0].shape[1], d)
+    for c in range(c0, c1):
+        lo = c * B
+        hi = min(n, lo + B)
+        m = hi - lo
+        fill_batch(bufs, method, pos, vel, pref, radius, speed, margin, prio, coop, resp[lo:hi],
+                   idx[lo:hi], obs_pos[lo:hi], obs_radius[lo:hi], obs_valid[lo:hi], limits, tau,
+                   obstacle_tau, dt, accel, weights, x_start, x_rows, lo)  # fmt: skip
+        N, b, count, nlim, nhard, C, R, nb, W, P0, V0, P, V, RR, TAU, ALPHA, vc, MG, _ = bufs
+        chain_rows(d, QPArrays(N[:m], b[:m], count[:m], nlim[:m], nhard[:m]),
+                   BallArrays(C[:m], R[:m], nb[:m]), GoalArrays(W[:m], P0[:m], V0[:m]),
+                   VOArrays(P[:m], V[:m], RR[:m], TAU[:m], ALPHA[:m], vc[:m], MG[:m]), opt,
+                   ChainOut(out.v[lo:hi], out.status[lo:hi], out.fail[lo:hi],
+                            out.horizon[lo:hi]), work)  # fmt: skip
+
+
+def _select_batch_polygons(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+                           obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel,
+                           weights, polygons, padded, horizon, short, opt, out, tasks,
+                           block):  # fmt: skip
+    """:func:`select_batch` of a 2D swarm among polygons, in one call: RVO2's obstacle rows
+    of every agent (:func:`solver._obstacle_kernels.polygon_lines`, radii ``padded``: the
+    radii plus the shapes' margin; horizon ``obstacle_tau``), the blocks with them, then
+    the safe-horizon check of every answer against the polygons
+    (:func:`solver._obstacle_kernels.polygon_horizons` over ``horizon`` [s]: an
+    ``optimal``/``grid`` answer that touches one before ``short`` [s] is ``relaxed``).
+    ``polygons``: :meth:`solver.obstacles.ObstacleSet2D.fused_args`. The same answer as
+    those three steps one after the other, for any block size and number of tasks."""
+    point, unit_dir, convex, nxt, prev, tree, grid, sweep, owner, lo, hi, csq, cq = polygons
+    n = idx.shape[0]
+    T = max(1, min(tasks, n))
+    cap = max(64, 4 * ((n + T - 1) // T))
+    region = np.empty((T, cap, 3))
+    cnt = np.zeros(n, dtype=np.int64)
+    need = np.zeros(T, dtype=np.int64)
+    for t in prange(T):
+        need[t] = _lines_of_run(pos, vel, padded, speed, obstacle_tau, point, unit_dir, convex,
+                                nxt, prev, tree, grid, t * n // T, (t + 1) * n // T, cnt,
+                                region[t], 0)  # fmt: skip
+    x_start, x_rows = _join_runs(pos, vel, padded, speed, obstacle_tau, point, unit_dir, convex,
+                                 nxt, prev, tree, grid, cnt, region, need)  # fmt: skip
+    X = 0
+    for i in range(n):
+        X = max(X, cnt[i])
+    B = max(1, block)
+    blocks = (n + B - 1) // B
+    tasks = max(1, min(tasks, blocks))
+    for t in prange(tasks):
+        _select_blocks(t * blocks // tasks, (t + 1) * blocks // tasks, B, method, pos, vel, pref,
+                       radius, speed, margin, prio, coop, resp, idx, obs_pos, obs_radius,
+                       obs_valid, limits, tau, obstacle_tau, dt, accel, weights, x_start, x_rows,
+                       X, opt, out)  # fmt: skip
+    touch = np.zeros(n, dtype=np.bool_)
+    for t in prange(T):
+        a0 = t * n // T
+        a1 = (t + 1) * n // T
+        polygon_touching(pos[a0:a1], padded[a0:a1], sweep, owner, lo, hi, csq, cq, touch[a0:a1])
+        _horizons_of_run(pos, out.v, padded, horizon, short, (STATUS_OPTIMAL, STATUS_GRID),
+                         STATUS_RELAXED, sweep, touch, a0, a1, out.horizon,
+                         out.status)  # fmt: skip
 
 
 #: The same kernel on one thread and over all of numba's threads (one answer).
 select_batch = njit(_select_batch)
 select_batch_parallel = njit(parallel=True)(_select_batch)
+select_batch_polygons = njit(_select_batch_polygons)
+select_batch_polygons_parallel = njit(parallel=True)(_select_batch_polygons)
 
 
 @njit

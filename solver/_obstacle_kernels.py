@@ -616,6 +616,18 @@ def _polygon_lines(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, p
         need[t] = _lines_of_run(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev,
                                 tree, grid, t * n // T, (t + 1) * n // T, cnt, region[t],
                                 0)  # fmt: skip
+    return _join_runs(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree,
+                      grid, cnt, region, need)  # fmt: skip
+
+
+@njit
+def _join_runs(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid, cnt,
+               region, need):  # fmt: skip
+    """:func:`polygon_lines`'s (start, rows) from its runs' regions (``region[t]``: run t's
+    rows, ``need[t]`` of them; a run that overflowed its region is redone into the rows)."""
+    n = P.shape[0]
+    T = region.shape[0]
+    cap = region.shape[1]
     start = np.zeros(n + 1, dtype=np.int64)
     for i in range(n):
         start[i + 1] = start[i] + cnt[i]

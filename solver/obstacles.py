@@ -541,6 +541,21 @@ class ObstacleSet2D:
                            np.zeros(n, dtype=np.int64))  # fmt: skip
         return t
 
+    def fused_args(self, reach: Array, radius: Array) -> tuple[Any, ...] | None:
+        """The polygons as :func:`solver._kernels.select_batch_polygons` takes them, for
+        agents whose row ranges are ``reach`` [m] and radii ``radius``: (vertices' arrays,
+        the tree, the rows' grid, the contact check's grid, :meth:`_touching_args`); None
+        without a grid (fewer than :attr:`GRID_MIN_AGENTS` agents, or no finite range)."""
+        tree, grid = self.kernel_args(reach)
+        if int(grid[1][0]) == 0:
+            return None
+        # The contact check takes the rows' cells (any size is exact; these are about the
+        # length of a sweep at the speed limit), or cells about the radius when those
+        # are smaller than it.
+        sweep = grid if float(grid[0][2]) >= float(np.max(radius)) else self._grid(radius)
+        return (self.point, self.unit_dir, self.convex, self.next, self.prev, tree, grid, sweep,
+                *self._touching_args(sweep))  # fmt: skip
+
     def clip_horizons(self, P: Array, V: Array, radius: Array, horizon: float, short: float,
                       claims: tuple[int, ...], weaker: int, out_h: Array,
                       out_status: IntArray) -> None:  # fmt: skip
@@ -832,9 +847,7 @@ class Scene:
         # The margin of an agent and a static shape: options.safety_margin exactly, else
         # the pair rule of solver/_geom_kernels.py with the shape at rest (``padded``: the
         # radii plus that margin, when the caller has them).
-        R = padded if padded is not None else (
-            np.asarray(radius, dtype=float) + shape_margin(opts, max_speed, radius, d)
-        )  # fmt: skip
+        R = padded if padded is not None else padded_radii(opts, radius, max_speed, d)
         if self.set2d is not None:
             return self.set2d.row_lists(P, V, R, max_speed, opts.obstacle_tau)
         if self.set3d is not None:
@@ -881,13 +894,17 @@ def as_scene(obstacles: Any, dim: int) -> Scene | None:
     return Scene(shapes, dim) if shapes else None
 
 
+def padded_radii(opts: Options, radius: Array, max_speed: Array, dim: int) -> Array:
+    """The agents' radii plus their margin to a static shape (:func:`shape_margin`): what
+    the shapes' rows and the safe-horizon check take."""
+    return np.ravel(np.asarray(radius, dtype=float)) + shape_margin(opts, max_speed, radius, dim)
+
+
 def scene_rows(scene: Scene, P: Array, V: Array, radius: Array, max_speed: Array,
                opts: Options) -> tuple[IntArray, Array, Array]:  # fmt: skip
     """The shapes' rows of every agent (:meth:`Scene.row_lists`: start, rows) and the radii
     plus margin the safe horizon checks the answers with."""
-    padded = np.ravel(np.asarray(radius, dtype=float)) + shape_margin(
-        opts, max_speed, radius, scene.dim
-    )
+    padded = padded_radii(opts, radius, max_speed, scene.dim)
     start, rows = scene.row_lists(P, V, radius, max_speed, opts, padded)
     return start, rows, padded
 

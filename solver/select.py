@@ -61,7 +61,7 @@ from .constraints import (
     weight_vector,
 )
 from .neighbors import find_neighbors, parallel_for, threads
-from .obstacles import add_scene_rows, as_scene, scene_rows, split_obstacles
+from .obstacles import add_scene_rows, as_scene, padded_radii, scene_rows, split_obstacles
 from .reachable import TurnLimits, limits_from, select_reachable
 from .types import STATUS_BY_CODE, Agent, Neighbor, Obstacle, Options, Selection
 
@@ -195,7 +195,7 @@ def shape_horizons(scene: Any, pos: Array, radius: Array, out: Any, options: Opt
     block's corner then has no row at all (RVO2 2.0.3 too; see
     tests/solver/test_shape_horizon.py). Among polygons the check is exact and one compiled
     pass (:meth:`ObstacleSet2D.clip_horizons`); 3D shapes: :meth:`Scene.contact_times`."""
-    short = options.obstacle_tau * (1.0 - 1e-3)
+    short = _claim_limit(options)
     if scene.set2d is not None:
         scene.set2d.clip_horizons(pos, out.v, radius, options.time_horizon, short,
                                   (K.STATUS_OPTIMAL, K.STATUS_GRID), K.STATUS_RELAXED,
@@ -210,6 +210,12 @@ def shape_horizons(scene: Any, pos: Array, radius: Array, out: Any, options: Opt
     if few.size:
         claims = (out.status[few] == K.STATUS_OPTIMAL) | (out.status[few] == K.STATUS_GRID)
         out.status[few[claims]] = K.STATUS_RELAXED
+
+
+def _claim_limit(options: Options) -> float:
+    """The contact time [s] with a shape under which an answer is no longer ``optimal`` or
+    ``grid`` (the obstacle horizon, less 0.1 % for the check's rounding)."""
+    return options.obstacle_tau * (1.0 - 1e-3)
 
 
 def _backend_answer(cs: ConstraintSet, backend: Backend, notes: list[str] | None) -> Array | None:
@@ -759,14 +765,25 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
     block = K.SELECT_BLOCK if tasks == 1 else min(K.SELECT_BLOCK, max(16, -(-n // (2 * tasks))))
     chain_opt, grid_first, x_start, x_rows = prepared
     X = 0
+    polygons = None
     if shapes is not None:
         scene, P, V, Rr, S = shapes
-        x_start, x_rows, padded = scene_rows(scene, P, V, Rr, S, opts)
-        X = int(np.diff(x_start).max(initial=0))
-    kernel(*args, x_start, x_rows, X, chain_opt, out, tasks, block)
+        if scene.set2d is not None:
+            # The rows, the blocks and the contact check in one compiled call.
+            padded = padded_radii(opts, Rr, S, d)
+            polygons = scene.set2d.fused_args(opts.obstacle_tau * args[5] + padded, padded)
+        if polygons is None:
+            x_start, x_rows, padded = scene_rows(scene, P, V, Rr, S, opts)
+            X = int(np.diff(x_start).max(initial=0))
+    if polygons is not None:
+        fused = K.select_batch_polygons_parallel if tasks > 1 else K.select_batch_polygons
+        fused(*args, polygons, padded, opts.time_horizon, _claim_limit(opts), chain_opt, out,
+              tasks, block)  # fmt: skip
+    else:
+        kernel(*args, x_start, x_rows, X, chain_opt, out, tasks, block)
     if not np.isfinite(out.v).all():
         return None
-    if shapes is not None:
+    if shapes is not None and polygons is None:
         shape_horizons(scene, np.asarray(P, dtype=float).reshape(n, d), padded, out, opts)
     return SwarmSelection(out.v, out.status, out.fail, idx, 0.0, 0.0,
                           (time.perf_counter() - t0) * 1e6, out.horizon,

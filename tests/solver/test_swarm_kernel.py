@@ -117,6 +117,7 @@ def test_parallel_twins_have_cache_files_of_their_own():
     from solver.sim._kernels import grid_contacts, grid_contacts_parallel
 
     for serial, parallel in ((K.select_batch, K.select_batch_parallel),
+                             (K.select_batch_polygons, K.select_batch_polygons_parallel),
                              (grid_knn, grid_knn_parallel),
                              (grid_contacts, grid_contacts_parallel)):  # fmt: skip
         assert parallel.targetoptions.get("parallel") and not serial.targetoptions.get("parallel")
@@ -159,3 +160,56 @@ def test_one_call_with_shapes_equals_the_general_path(d, k):
     np.testing.assert_array_equal(fast.status, ref.status)
     np.testing.assert_array_equal(fast.safe_horizon, ref.safe_horizon)
     np.testing.assert_array_equal(fast.fail_row, ref.fail_row)
+
+
+def test_the_fused_polygon_kernel_gives_one_answer_on_any_number_of_tasks():
+    # Rows, blocks and the contact check in one call (select_batch_polygons): the answer of
+    # the three steps one after the other (the rows, select_batch, shape_horizons), with
+    # walls dense enough that the rows' regions overflow on several tasks.
+    from solver.obstacles import Polygon, Scene, padded_radii, scene_rows
+    from solver.select import _claim_limit, shape_horizons
+
+    n, d = 3 * K.SELECT_BLOCK + 11, 2
+    opts = Options()
+    P, V, VP, R, S, prio, coop, OP, OR = _swarm(n, d, seed=5, obstacles=2)
+    side = float(P.max())
+    rng = np.random.default_rng(2)
+    shapes = [Polygon(tuple((float(c[0] + dx), float(c[1] + dy))
+                            for dx, dy in ((0.3, -0.3), (0.3, 0.3), (-0.3, 0.3), (-0.3, -0.3))))
+              for c in rng.uniform(0, side, (400, 2))]  # fmt: skip
+    shapes += [Polygon(((0.0, y), (side, y + 0.5)), closed=False) for y in np.linspace(0, side, 15)]
+    scene = Scene(shapes, d)
+    idx = find_neighbors(P, opts.neighbor_distance, opts.max_neighbors)
+    args = batch_args(opts, **swarm_args(P, V, VP, R, S, prio, coop, idx, OP, OR, opts))
+    chain = _chain_options(opts, d, False)
+
+    def fresh():
+        return K.ChainOut(np.full((n, d), np.nan), np.full(n, -9), np.full(n, -9),
+                          np.full(n, np.nan))  # fmt: skip
+
+    ref = fresh()
+    x_start, x_rows, padded = scene_rows(scene, P, V, R, S, opts)
+    counts = np.diff(x_start)
+
+    def overflows(T: int) -> bool:  # a run has more rows than its region (4 per agent) holds
+        cap = max(64, 4 * -(-n // T))
+        return any(counts[t * n // T : (t + 1) * n // T].sum() > cap for t in range(T))
+
+    assert overflows(2) and overflows(3) and overflows(4)
+    K.select_batch(*args, x_start, x_rows, int(np.diff(x_start).max()), chain, ref, 1,
+                   K.SELECT_BLOCK)  # fmt: skip
+    shape_horizons(scene, P, padded, ref, opts)
+    assert (ref.status == K.STATUS_RELAXED).any() and (ref.status == K.STATUS_OPTIMAL).any()
+    assert scene.set2d is not None
+    pad = padded_radii(opts, R, S, d)
+    polygons = scene.set2d.fused_args(opts.obstacle_tau * S + pad, pad)
+    assert polygons is not None
+    for kernel, tasks, block in ((K.select_batch_polygons, 1, K.SELECT_BLOCK),
+                                 (K.select_batch_polygons, 3, 7),
+                                 (K.select_batch_polygons_parallel, 2, 33),
+                                 (K.select_batch_polygons_parallel, 4, K.SELECT_BLOCK)):  # fmt: skip
+        out = fresh()
+        kernel(*args, polygons, pad, opts.time_horizon, _claim_limit(opts), chain, out, tasks,
+               block)  # fmt: skip
+        for a, b in zip(ref, out, strict=True):
+            np.testing.assert_array_equal(a, b)
