@@ -624,8 +624,9 @@ def _polygon_lines(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, p
 def _join_runs(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, prev, tree, grid, cnt,
                region, need):  # fmt: skip
     """:func:`polygon_lines`'s (start, rows) from its runs' regions (``region[t]``: run t's
-    rows, ``need[t]`` of them; a run that overflowed its region is redone into the rows)."""
-    n = P.shape[0]
+    rows, ``need[t]`` of them; a run that overflowed its region is redone into the rows).
+    The agents are the first ``cnt.shape[0]`` bodies of P (after them may come others)."""
+    n = cnt.shape[0]
     T = region.shape[0]
     cap = region.shape[1]
     start = np.zeros(n + 1, dtype=np.int64)
@@ -1124,18 +1125,27 @@ def _first_touch_segment(px, py, vx, vy, lim, ax, ay, bx, by, tmax):
     ``lim`` (the interior, where the foot of the perpendicular lies on the segment;
     entering the band across an end meets that end's circle first)."""
     best = np.inf
-    vv = vx * vx + vy * vy
     lim_sq = lim * lim
-    for k in range(2):
-        qx = (px - ax) if k == 0 else (px - bx)
-        qy = (py - ay) if k == 0 else (py - by)
-        b = qx * vx + qy * vy
-        c = qx * qx + qy * qy - lim_sq
-        if b < 0.0 and vv > 0.0:
-            disc = b * b - vv * c
-            if disc >= 0.0:
-                # The smaller root, in the form without cancellation.
-                t = c / (-b + math.sqrt(disc)) if c > 0.0 else 0.0
+    # The direction of motion and the speed, without overflow (|v|^2 can be inf).
+    m = max(abs(vx), abs(vy))
+    if m > 0.0:
+        ux = vx / m
+        uy = vy / m
+        w = math.sqrt(ux * ux + uy * uy)
+        ux /= w
+        uy /= w
+        speed = m * w
+        for k in range(2):
+            qx = (px - ax) if k == 0 else (px - bx)
+            qy = (py - ay) if k == 0 else (py - by)
+            b = qx * ux + qy * uy  # approaching the end when < 0
+            cr = qx * uy - qy * ux  # the miss distance of the line of motion
+            disc = lim_sq - cr * cr
+            if b < 0.0 and disc >= 0.0:
+                # The distance along the motion to the circle: the smaller root of
+                # s^2 + 2 b s + c = 0, in the form without cancellation.
+                c = qx * qx + qy * qy - lim_sq
+                t = (c / (-b + math.sqrt(disc)) if c > 0.0 else 0.0) / speed
                 if t < best:
                     best = t
     ex = bx - ax
@@ -1162,11 +1172,14 @@ def _polygon_horizons(P, V, radius, horizon, short, claims, weaker, grid, owner,
     an answer whose status is one of ``claims`` (codes) becomes ``weaker`` when that time
     is below ``short`` [s]. ``tasks`` runs of consecutive agents share the work out.
 
-    The time is exact, at the full radius (never later than the rule of
-    :class:`solver.obstacles.ShapeContacts`, nearer than radius (1 - 1e-9), finds
-    contact): 0 for an agent that touches a shape at the start (:func:`polygon_touching`,
-    with its arguments ``owner`` ... ``cell_q``; inside a solid polygon included: an agent
-    outside them enters one only across an edge), else the earliest over the edges filed
+    Contact is :class:`solver.obstacles.ShapeContacts`'s rule: nearer than radius (1 -
+    1e-9) to an edge, or inside a solid polygon (a motion that only grazes the full
+    radius, as an answer on a row's line does, is none). The time: 0 for an agent that
+    touches a shape at the start (:func:`polygon_touching`, with its arguments ``owner``
+    ... ``cell_q``; an agent outside the solid ones enters one only across an edge); else
+    exact, when the centre first comes within the full radius of an edge that the motion
+    then comes nearer than the rule's distance to (never later than the rule's contact),
+    the earliest over the edges filed
     in the grid's cells that the swept disc's bounding box covers (each taken once, in
     the first cell of that block it is filed in) of :func:`_first_touch_segment`.
     ``grid``: :meth:`solver.obstacles.ObstacleSet2D.kernel_args`'s (any cell size). A
@@ -1208,6 +1221,7 @@ def _horizons_of_run(P, V, radius, horizon, short, claims, weaker, grid, touch, 
         if touch[a]:
             best = 0.0
         elif NX > 0 and r > 0.0 and math.isfinite(r) and math.isfinite(px) and math.isfinite(py):
+            lim = r * (1.0 - 1e-9)
             pad = r * (1.0 + 1e-9) + grid_f[3]
             qx = px + vx * horizon
             qy = py + vy * horizon
@@ -1239,10 +1253,13 @@ def _horizons_of_run(P, V, radius, horizon, short, claims, weaker, grid, touch, 
                         & (max(ent_pt[k, 1], ent_pt[k, 3]) >= by0)
                     ):
                         continue
-                    t = _first_touch_segment(px, py, vx, vy, r, ent_pt[k, 0], ent_pt[k, 1],
+                    # Contact by the rule (nearer than lim); its time at the full radius.
+                    t = _first_touch_segment(px, py, vx, vy, lim, ent_pt[k, 0], ent_pt[k, 1],
                                              ent_pt[k, 2], ent_pt[k, 3], horizon)  # fmt: skip
                     if t < best:
-                        best = t
+                        best = min(t, _first_touch_segment(px, py, vx, vy, r, ent_pt[k, 0],
+                                                           ent_pt[k, 1], ent_pt[k, 2],
+                                                           ent_pt[k, 3], horizon))  # fmt: skip
         if best < out_h[a]:
             out_h[a] = best
         if best < short:

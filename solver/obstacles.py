@@ -450,10 +450,12 @@ class ObstacleSet2D:
     def _grid_of(self, r: float) -> tuple[Any, ...]:
         # Cells about as wide as the range r (a power of two, so that calls with nearly
         # the same ranges share one grid), at most ~4 per edge plus 4,096.
-        if not (math.isfinite(r) and r > 0.0) or not self.num_vertices:
+        if not r > 0.0 or not self.num_vertices:  # NaN included
             z = np.zeros(0, dtype=np.int64)
             return (np.zeros(4), np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.int64), z,
                     np.zeros((0, 4)), z, z)  # fmt: skip
+        # Cells wider than the scene change nothing (and 2 ** log2 r could overflow).
+        r = min(r, 4.0 * self._scale)
         h0 = max(2.0 ** round(math.log2(r)), 1e-9 * self._scale)
         got = self._grids.get(h0)
         if got is not None:
@@ -528,6 +530,7 @@ class ObstacleSet2D:
         big = float(R.max(initial=0.0))
         if not math.isfinite(big):  # such a radius touches nothing
             big = float(R[np.isfinite(R)].max(initial=0.0))
+        # (inf when it overflows: then cells as wide as the scene)
         return self._grid_of(big + fast * math.sqrt(2.0) * horizon)
 
     def contact_times(self, P: Array, V: Array, radius: Array, horizon: float) -> Array:
@@ -550,8 +553,8 @@ class ObstacleSet2D:
         if int(grid[1][0]) == 0:
             return None
         # The contact check takes the rows' cells (any size is exact; these are about the
-        # length of a sweep at the speed limit), or cells about the radius when those
-        # are smaller than it.
+        # reach at the speed limit over the obstacle horizon), or cells about the radius
+        # when those are smaller than it.
         sweep = grid if float(grid[0][2]) >= float(np.max(radius)) else self._grid(radius)
         return (self.point, self.unit_dir, self.convex, self.next, self.prev, tree, grid, sweep,
                 *self._touching_args(sweep))  # fmt: skip

@@ -197,14 +197,14 @@ def shape_horizons(scene: Any, pos: Array, radius: Array, out: Any, options: Opt
     pass (:meth:`ObstacleSet2D.clip_horizons`); 3D shapes: :meth:`Scene.contact_times`."""
     short = _claim_limit(options)
     if scene.set2d is not None:
-        scene.set2d.clip_horizons(pos, out.v, radius, options.time_horizon, short,
+        scene.set2d.clip_horizons(pos, out.v, radius, _sweep_horizon(options), short,
                                   (K.STATUS_OPTIMAL, K.STATUS_GRID), K.STATUS_RELAXED,
                                   out.horizon, out.status)  # fmt: skip
         return
     v = out.v
     if not np.isfinite(v).all():
         v = np.where(np.isfinite(v).all(axis=1)[:, None], v, 0.0)
-    t = scene.contact_times(pos, v, radius, options.time_horizon)
+    t = scene.contact_times(pos, v, radius, _sweep_horizon(options))
     np.minimum(out.horizon, t, out=out.horizon)
     few = np.flatnonzero(t < short)
     if few.size:
@@ -216,6 +216,14 @@ def _claim_limit(options: Options) -> float:
     """The contact time [s] with a shape under which an answer is no longer ``optimal`` or
     ``grid`` (the obstacle horizon, less 0.1 % for the check's rounding)."""
     return options.obstacle_tau * (1.0 - 1e-3)
+
+
+def _sweep_horizon(options: Options) -> float:
+    """How far [s] the shapes' contact check follows each answer: the safe horizon's cap
+    (``time_horizon``) or the claim limit's (the obstacle horizon), whichever is longer
+    (a contact after ``time_horizon`` does not shorten the safe horizon, which is capped
+    there, but one before the obstacle horizon still takes the claim)."""
+    return max(options.time_horizon, options.obstacle_tau)
 
 
 def _backend_answer(cs: ConstraintSet, backend: Backend, notes: list[str] | None) -> Array | None:
@@ -754,7 +762,9 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
     """:func:`solver._kernels.select_batch` on :func:`batch_args`'s ``args`` (on all of
     numba's threads from ``PARALLEL_MIN_AGENTS`` agents), with the rows of the static
     shapes of ``shapes`` = (scene, positions, velocities, radii, speed limits) and their
-    safe-horizon check (:func:`shape_horizons`); None when an answer is not finite
+    safe-horizon check (:func:`shape_horizons`; among polygons, from
+    ``ObstacleSet2D.GRID_MIN_AGENTS`` agents, rows, blocks and check are one call:
+    :func:`solver._kernels.select_batch_polygons`); None when an answer is not finite
     (numerically degenerate input: the general path brakes those agents). ``prepared``:
     :func:`_prepared` of these options."""
     out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
@@ -771,13 +781,15 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
         if scene.set2d is not None:
             # The rows, the blocks and the contact check in one compiled call.
             padded = padded_radii(opts, Rr, S, d)
-            polygons = scene.set2d.fused_args(opts.obstacle_tau * args[5] + padded, padded)
+            # (args[5]: the speed limits, of the neighbours' bodies too when perceived
+            # states are given: the agents' are the first n)
+            polygons = scene.set2d.fused_args(opts.obstacle_tau * args[5][:n] + padded, padded)
         if polygons is None:
             x_start, x_rows, padded = scene_rows(scene, P, V, Rr, S, opts)
             X = int(np.diff(x_start).max(initial=0))
     if polygons is not None:
         fused = K.select_batch_polygons_parallel if tasks > 1 else K.select_batch_polygons
-        fused(*args, polygons, padded, opts.time_horizon, _claim_limit(opts), chain_opt, out,
+        fused(*args, polygons, padded, _sweep_horizon(opts), _claim_limit(opts), chain_opt, out,
               tasks, block)  # fmt: skip
     else:
         kernel(*args, x_start, x_rows, X, chain_opt, out, tasks, block)

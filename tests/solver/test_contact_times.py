@@ -95,6 +95,21 @@ def test_far_off_coordinates_and_bad_values():
     assert abs(t[0] - 7.5) < 1e-6 and np.all(t[1:] == math.inf)
 
 
+def test_huge_velocities_neither_overflow_nor_hide_a_contact():
+    sq = square(0.0, 0.0, 1.0)
+    # A speed near the largest float beside an ordinary one: the cells stay finite.
+    P = np.array([[-5.0, 0.0], [-5.0, 5.0]])
+    t = Scene([sq], 2).contact_times(P, np.array([[1.0, 0.0], [1e308, 0.0]]), np.full(2, 0.5),
+                                     10.0)  # fmt: skip
+    assert abs(t[0] - 3.5) < 1e-9 and t[1] == math.inf
+    # |v|^2 overflows: the corner's circle is still met first (the time, scaled).
+    v = 1e160
+    t = Scene([sq], 2).contact_times(np.array([[-5.0, -5.0]]), np.array([[v, v]]),
+                                     np.array([0.5]), 1.0)  # fmt: skip
+    # The centre meets the circle of radius 0.5 about the corner (-1, -1) along the diagonal.
+    assert abs(t[0] * v - (4.0 - 0.5 / math.sqrt(2.0))) < 1e-9
+
+
 def test_long_sweeps_over_small_cells_take_each_edge_once():
     # Tiny radii over a large scene: many small cells, sweeps crossing dozens of them.
     rng = np.random.default_rng(3)

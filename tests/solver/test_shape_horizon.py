@@ -129,3 +129,76 @@ def test_an_agent_aimed_at_a_corner_with_no_row_is_not_optimal() -> None:
                            np.array([[1.0, 2.0]]), np.array([1.0]), np.array([3.0]),
                            options=opts, shapes=[block])  # fmt: skip
     assert sw.status[0] == K.STATUS_RELAXED and abs(sw.safe_horizon[0] - t) < 1e-6
+
+
+def test_a_contact_after_the_time_horizon_but_before_the_obstacle_horizon_is_no_claim() -> None:
+    # time_horizon 2 s, obstacle_time_horizon 6 s: an answer that touches a shape at 4 s
+    # keeps the safe horizon's cap (2 s) but is no claim (the check follows it 6 s).
+    from solver.select import shape_horizons
+
+    opts = Options(time_horizon=2.0, obstacle_time_horizon=6.0, time_step=0.1,
+                   safety_margin=0.0)  # fmt: skip
+    for shape, p, v in ((Polygon(((5.5, -5.0), (5.5, 5.0)), closed=False), (0.0, 0.0),
+                         (1.0, 0.0)),
+                        (Box((5.5 + 1.0, 0.0, 2.0), (1.0, 1.0, 2.0)), (0.0, 0.0, 2.0),
+                         (1.0, 0.0, 0.0))):  # fmt: skip
+        d = len(p)
+        out = K.ChainOut(np.array([v]), np.array([K.STATUS_OPTIMAL]), np.array([-1]),
+                         np.array([2.0]))  # fmt: skip
+        shape_horizons(Scene([shape], d), np.array([p]), np.array([1.5]), out, opts)
+        # The ball (1.5 m) reaches the face at x = 5.5 after 4 s.
+        assert out.status[0] == K.STATUS_RELAXED and out.horizon[0] == 2.0, d
+
+
+def test_an_answer_grazing_a_corner_keeps_its_claim() -> None:
+    # An answer on a row's line is tangent to the velocity obstacle: its motion passes a
+    # corner at exactly the radius, which is no contact.
+    block = Polygon(((2.0, 2.0), (4.0, 2.0), (4.0, 4.0), (2.0, 4.0)))
+    opts = Options(time_horizon=6.0, obstacle_time_horizon=6.0, time_step=0.1,
+                   safety_margin=0.0)  # fmt: skip
+    agent = Agent(position=(-1.0, -4.0), velocity=(1.0, 2.0), preferred_velocity=(1.0, 2.0),
+                  radius=1.0, max_speed=3.0)  # fmt: skip
+    sel = select_velocity(agent, (), [block], opts)
+    assert sel.velocity != (1.0, 2.0)  # a row moved it
+    assert _contact_time_by_sampling(Scene([block], 2), agent.position, sel.velocity, 1.0,
+                                     6.0) == math.inf  # fmt: skip
+    assert sel.status.value == "optimal" and sel.safe_horizon_s == 6.0
+
+
+def test_perceived_neighbour_states_among_polygons_take_the_one_call_path() -> None:
+    # With neighbour states (the simulator's sensing path) the speed limits of the
+    # neighbours' bodies follow the agents' in the kernel's arguments.
+    rng = np.random.default_rng(0)
+    n = 30
+    P = rng.uniform(-10, 10, (n, 2))
+    V = rng.uniform(-1, 1, (n, 2))
+    VP = -P / np.linalg.norm(P, axis=1, keepdims=True)
+    R, S = np.full(n, 0.3), np.full(n, 2.0)
+    opts = Options(time_step=0.1, neighbor_distance=8.0, max_neighbors=6)
+    from solver.neighbors import find_neighbors
+
+    idx = find_neighbors(P, 8.0, 6)
+    k = np.where(idx >= 0, idx, 0)
+    shapes = [Polygon(((2.0, 2.0), (3.0, 2.0), (3.0, 3.0), (2.0, 3.0)))]
+    plain = select_velocities(P, V, VP, R, S, options=opts, neighbors=idx, shapes=shapes)
+    same = select_velocities(P, V, VP, R, S, options=opts, neighbors=idx, shapes=shapes,
+                             neighbor_states=(P[k], V[k], np.zeros(idx.shape)))  # fmt: skip
+    assert same.build_us == 0.0  # the one-call path answered
+    np.testing.assert_array_equal(plain.velocities, same.velocities)
+    np.testing.assert_array_equal(plain.safe_horizon, same.safe_horizon)
+
+
+def test_a_huge_speed_limit_does_not_turn_the_check_off() -> None:
+    # One agent's speed limit near the largest float: the contact check's cells are
+    # capped at the scene's size, and every answer is still checked.
+    block = Polygon(((2.0, 2.0), (4.0, 2.0), (4.0, 4.0), (2.0, 4.0)))
+    opts = Options(time_horizon=6.0, obstacle_time_horizon=6.0, time_step=0.1,
+                   safety_margin=0.0)  # fmt: skip
+    P = np.array([[1.0, 0.0], [100.0, 100.0]])
+    V = np.array([[1.0, 2.0], [0.0, 0.0]])
+    for big in (2.5e307, 1e308):
+        VP = np.array([[1.0, 2.0], [big * 0.7, 0.0]])
+        sw = select_velocities(P, V, VP, np.array([1.0, 1.0]), np.array([3.0, big]),
+                               options=opts, shapes=[block])  # fmt: skip
+        assert sw.status[0] == K.STATUS_RELAXED
+        assert abs(sw.safe_horizon[0] - (1.0 - 1.0 / math.sqrt(5.0))) < 1e-6
