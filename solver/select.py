@@ -531,6 +531,8 @@ def warmup() -> None:
     global _WARM
     if _WARM:
         return
+    from .obstacles import Box, Ground, Polygon
+
     for d in (2, 3):
         z = (0.0,) * d
         ahead = (1.0,) + (0.0,) * (d - 1)
@@ -540,6 +542,15 @@ def warmup() -> None:
         for nbs in ([far], [near, far]):
             select_velocity(agent, nbs, [Obstacle((0.0, 3.0) + (0.0,) * (d - 2), 0.5)])
             select_velocity(agent, nbs, options=Options(solver="grid"))
+        # The shapes' kernels of one agent (a gateway's geofence: no control cycle pays
+        # for them). A swarm among polygons compiles its one-call kernel on first use
+        # (about two minutes more here on a first start, for scenario runs and batches).
+        shapes: list[Any] = (
+            [Polygon(((2.0, -1.0), (3.0, -1.0), (3.0, 1.0), (2.0, 1.0))),
+             Polygon(((-2.0, -3.0), (2.0, -3.0)), closed=False)]
+            if d == 2 else [Box((2.5, 0.0, 0.0), (0.5, 1.0, 1.0), 0.3), Ground(-2.0)]
+        )  # fmt: skip
+        select_velocity(agent, [far], shapes)
     _WARM = True
 
 

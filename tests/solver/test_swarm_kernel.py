@@ -213,3 +213,23 @@ def test_the_fused_polygon_kernel_gives_one_answer_on_any_number_of_tasks():
                block)  # fmt: skip
         for a, b in zip(ref, out, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def test_warmup_loads_the_shapes_kernels():
+    # A gateway with a geofence must not pay for compiling or loading the shapes' kernels
+    # in its first control cycle. In a fresh process: in this one, earlier tests may have
+    # loaded them.
+    pytest.importorskip("numba")
+    import subprocess
+    import sys
+
+    code = (
+        "from solver import _obstacle_kernels as OK\n"
+        "from solver.select import warmup\n"
+        "warmup()\n"
+        "for k in (OK.polygon_horizons, OK.polygon_lines, OK.polytope_rows):\n"
+        "    assert k.signatures, k\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
