@@ -43,7 +43,7 @@ from ._geom_kernels import (
     vo_hit,
 )
 from ._jit import njit, prange
-from ._obstacle_kernels import _horizons_of_run, _join_runs, _lines_of_run, polygon_touching
+from ._obstacle_kernels import polygon_horizons_inline, polygon_lines_inline
 
 EPS = 1e-10  # feasibility tolerance of a half-space [m/s]
 EPS_PAR = 1e-12  # squared sine under which two directions count as parallel
@@ -981,41 +981,25 @@ def _select_batch_polygons(method, pos, vel, pref, radius, speed, margin, prio, 
     those three steps one after the other, for any block size and number of tasks."""
     point, unit_dir, convex, nxt, prev, tree, grid, sweep, owner, lo, hi, csq, cq = polygons
     n = idx.shape[0]
-    T = max(1, min(tasks, n))
-    cap = max(64, 4 * ((n + T - 1) // T))
-    region = np.empty((T, cap, 3))
-    cnt = np.zeros(n, dtype=np.int64)
-    need = np.zeros(T, dtype=np.int64)
-    for t in prange(T):
-        need[t] = _lines_of_run(pos, vel, padded, speed, obstacle_tau, point, unit_dir, convex,
-                                nxt, prev, tree, grid, t * n // T, (t + 1) * n // T, cnt,
-                                region[t], 0)  # fmt: skip
-    x_start, x_rows = _join_runs(pos, vel, padded, speed, obstacle_tau, point, unit_dir, convex,
-                                 nxt, prev, tree, grid, cnt, region, need)  # fmt: skip
+    # The agents are the first n bodies (neighbours' perceived bodies may follow).
+    x_start, x_rows = polygon_lines_inline(pos[:n], vel[:n], padded, speed[:n], obstacle_tau,
+                                           point, unit_dir, convex, nxt, prev, tree, grid,
+                                           tasks)  # fmt: skip
     X = 0
     for i in range(n):
-        X = max(X, cnt[i])
-    B = max(1, block)
-    blocks = (n + B - 1) // B
-    tasks = max(1, min(tasks, blocks))
-    for t in prange(tasks):
-        _select_blocks(t * blocks // tasks, (t + 1) * blocks // tasks, B, method, pos, vel, pref,
-                       radius, speed, margin, prio, coop, resp, idx, obs_pos, obs_radius,
-                       obs_valid, limits, tau, obstacle_tau, dt, accel, weights, x_start, x_rows,
-                       X, opt, out)  # fmt: skip
-    touch = np.zeros(n, dtype=np.bool_)
-    for t in prange(T):
-        a0 = t * n // T
-        a1 = (t + 1) * n // T
-        polygon_touching(pos[a0:a1], padded[a0:a1], sweep, owner, lo, hi, csq, cq, touch[a0:a1])
-        _horizons_of_run(pos, out.v, padded, horizon, short, (STATUS_OPTIMAL, STATUS_GRID),
-                         STATUS_RELAXED, sweep, touch, a0, a1, out.horizon,
-                         out.status)  # fmt: skip
+        X = max(X, x_start[i + 1] - x_start[i])
+    _select_batch_inline(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+                         obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel,
+                         weights, x_start, x_rows, X, opt, out, tasks, block)  # fmt: skip
+    polygon_horizons_inline(pos[:n], out.v, padded, horizon, short, (STATUS_OPTIMAL, STATUS_GRID),
+                            STATUS_RELAXED, sweep, owner, lo, hi, csq, cq, out.horizon,
+                            out.status, tasks)  # fmt: skip
 
 
 #: The same kernel on one thread and over all of numba's threads (one answer).
 select_batch = njit(_select_batch)
 select_batch_parallel = njit(parallel=True)(_select_batch)
+_select_batch_inline = njit(inline="always")(_select_batch)
 select_batch_polygons = njit(_select_batch_polygons)
 select_batch_polygons_parallel = njit(parallel=True)(_select_batch_polygons)
 

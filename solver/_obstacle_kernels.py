@@ -679,6 +679,8 @@ def _lines_of_run(P, V, radius, max_speed, tau, point, unit_dir, convex, nxt, pr
 #: The same kernel on one thread and over all of numba's threads (one answer).
 polygon_lines = njit(_polygon_lines)
 polygon_lines_parallel = njit(parallel=True)(_polygon_lines)
+#: Inlined into a caller's body (its twin decides whether the runs are parallel).
+polygon_lines_inline = njit(inline="always")(_polygon_lines)
 
 
 @njit
@@ -1271,6 +1273,8 @@ def _horizons_of_run(P, V, radius, horizon, short, claims, weaker, grid, touch, 
 #: The same kernel on one thread and over all of numba's threads (one answer).
 polygon_horizons = njit(_polygon_horizons)
 polygon_horizons_parallel = njit(parallel=True)(_polygon_horizons)
+#: Inlined into a caller's body (its twin decides whether the runs are parallel).
+polygon_horizons_inline = njit(inline="always")(_polygon_horizons)
 
 
 # ------------------------------------------------------- RVO2's obstacle tree building

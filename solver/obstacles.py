@@ -789,16 +789,14 @@ class Scene:
 
         if self.set2d is not None:
             return self.set2d.contact_times(P, V, R, horizon)
-        rows = np.arange(n)
-        Pr, Vr, Rr = P, V, R
         contacts = self.contacts
-        T = np.full(rows.size, float(horizon))
+        T = np.full(n, float(horizon))
 
         def touches(pairs: tuple[IntArray, IntArray] | None) -> tuple[Any, Any, Any]:
             # Motion over [0, T_i] as a step of 1 s at velocity V_i * T_i.
-            ai, si, ratio, _end = contacts.ratios(Pr, Vr * T[:, None], 1.0, Rr, ends=False,
+            ai, si, ratio, _end = contacts.ratios(P, V * T[:, None], 1.0, R, ends=False,
                                                   pairs=pairs)  # fmt: skip
-            hit = np.zeros(rows.size, dtype=bool)
+            hit = np.zeros(n, dtype=bool)
             hit[ai[ratio < 1.0 - 1e-9]] = True
             return hit, ai, si
 
@@ -817,7 +815,7 @@ class Scene:
             now = touches(pairs)[0][at]
             hi = np.where(now, mid, hi)
             lo = np.where(now, lo, mid)
-        t[rows[at]] = lo
+        t[at] = lo
         return t
 
     def touching(self, P: Array, radius: Array) -> NDArray[np.bool_]:
