@@ -243,6 +243,16 @@ def threads() -> int:
     return int(numba.get_num_threads())
 
 
+def grid_buffers(n: int) -> tuple[Any, ...]:
+    """The arrays of a hashed grid of n agents, for :func:`build_grid`: cell coordinates
+    (n, 3), bucket order (n,), bucket offsets (T + 1,) of ``T`` (at least 2 n, a power of
+    two) buckets, positions and cells in bucket order (n, 3), and the hash mask T - 1."""
+    T = 1 << max(4, int(2 * n - 1).bit_length())
+    return (np.empty((n, 3), dtype=np.int64), np.empty(n, dtype=np.int64),
+            np.empty(T + 1, dtype=np.int64), np.empty((n, 3)), np.empty((n, 3), dtype=np.int64),
+            T - 1)  # fmt: skip
+
+
 class SpatialIndex:
     """One index of a step's positions, for neighbours and for close pairs.
 
@@ -263,16 +273,25 @@ class SpatialIndex:
         if n >= GRID_MIN_AGENTS and math.isfinite(self.cell) and self.cell > 0.0:
             span = np.abs(self.positions).max() / self.cell
             if span < 2.0**40:  # cell coordinates stay exact integers (and hash well)
-                T = 1 << max(4, int(2 * n - 1).bit_length())
-                self.mask = T - 1
-                self.coords = np.empty((n, 3), dtype=np.int64)
-                self.order = np.empty(n, dtype=np.int64)
-                self.start = np.empty(T + 1, dtype=np.int64)
-                self.spos = np.empty((n, 3))
-                self.scell = np.empty((n, 3), dtype=np.int64)
+                grid = grid_buffers(n)
+                self.coords, self.order, self.start, self.spos, self.scell, self.mask = grid
                 occupied = build_grid(self.positions, 1.0 / self.cell, self.mask, self.coords,
                                       self.order, self.start, self.spos, self.scell)  # fmt: skip
                 self.grid = n / max(occupied, 1) <= GRID_MAX_OCCUPANCY
+
+    @classmethod
+    def of_grid(cls, positions: Array, cell: float, grid: tuple[Any, ...]) -> SpatialIndex:
+        """The index of ``positions`` whose grid was built elsewhere (by
+        :func:`solver.sim._kernels.swarm_step`, into :func:`grid_buffers`' arrays, which
+        this index holds, not copies)."""
+        index = cls.__new__(cls)
+        index.positions = positions
+        index.n, index.dim = positions.shape
+        index.cell = float(cell)
+        index._tree = None
+        index.grid = True
+        index.coords, index.order, index.start, index.spos, index.scell, index.mask = grid
+        return index
 
     @property
     def tree(self) -> cKDTree:

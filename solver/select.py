@@ -780,10 +780,8 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
     :func:`_prepared` of these options."""
     out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64),
                      np.empty(n))  # fmt: skip
-    tasks = threads() if parallel_for(n) else 1
+    tasks, block = work_split(n)
     kernel = K.select_batch_parallel if tasks > 1 else K.select_batch
-    # On several threads, blocks small enough for two per thread (load balance).
-    block = K.SELECT_BLOCK if tasks == 1 else min(K.SELECT_BLOCK, max(16, -(-n // (2 * tasks))))
     chain_opt, grid_first, x_start, x_rows = prepared
     X = 0
     polygons = None
@@ -811,6 +809,15 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
     return SwarmSelection(out.v, out.status, out.fail, idx, 0.0, 0.0,
                           (time.perf_counter() - t0) * 1e6, out.horizon,
                           ("grid" if grid_first else "exact",) * n)  # fmt: skip
+
+
+def work_split(n: int) -> tuple[int, int]:
+    """(tasks, agents per block) of the whole-swarm selection of n agents: one task on
+    one thread (below ``PARALLEL_MIN_AGENTS`` agents, or one thread allowed), else one
+    per thread with blocks small enough for two per thread (load balance)."""
+    tasks = threads() if parallel_for(n) else 1
+    block = K.SELECT_BLOCK if tasks == 1 else min(K.SELECT_BLOCK, max(16, -(-n // (2 * tasks))))
+    return tasks, block
 
 
 def _prepared(opts: Options, n: int, d: int,
@@ -853,6 +860,19 @@ class SwarmSelector:
                             np.full((n, J), -1, dtype=np.int64), OP, OR, self.opts)  # fmt: skip
             args = self._args[J] = list(batch_args(self.opts, **kw))
         return args
+
+    def step_args(self, J: int, tasks: int, block: int) -> tuple[Any, ...] | None:
+        """The selection's arguments for :func:`solver.sim._kernels.swarm_step` with J
+        neighbours per agent: :func:`solver._kernels.select_batch`'s but the positions,
+        velocities, preferred velocities and neighbours (the step's own), then whether
+        every agent is cooperative; None when the swarm has obstacles (their reach is
+        computed per step, in Python)."""
+        if len(self._obstacles[0]):
+            return None
+        args = self._base(J)
+        chain_opt, _, x_start, x_rows = self._prepared
+        return (args[0], *args[4:10], *args[11:], x_start, x_rows, 0, chain_opt, tasks, block,
+                bool(self._static[3].all()))  # fmt: skip
 
     def select(self, P: Array, V: Array, VP: Array,
                idx: NDArray[np.int64]) -> SwarmSelection | None:  # fmt: skip

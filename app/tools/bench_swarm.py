@@ -410,11 +410,15 @@ def markdown(result: dict[str, Any]) -> str:
         )
     names = list(result["rows"][0]["swarmvo_phases_us"]) if result["rows"] else []
     md += ["", "Phases (µs per agent-step, CPU; each phase's share of the step's wall time "
-           "applied to the CPU time): `index` builds the step's spatial index, `neighbors` "
-           "queries it, `select` builds the constraints and runs the selection chain (block "
-           "by block, in one compiled call), "
-           "`collisions` is the continuous check, `other` the rest (preferred velocities, "
-           "dynamics).", "",
+           "applied to the CPU time): `compiled` is a step taken in one compiled call "
+           "(`solver.sim.engine.CompiledStep`: the spatial index, the neighbours, the "
+           "preferred velocities, the selection, the continuous collision scan and the "
+           "motion), `collisions` the collision bookkeeping beside it; a step the compiled "
+           "call leaves to the step-by-step path (a crowd the grid does not serve) is timed "
+           "phase by phase: `index` builds the step's spatial index, `neighbors` queries it, "
+           "`select` builds the constraints and runs the selection chain, `collisions` is "
+           "the continuous check, `other` the rest (preferred velocities, dynamics). "
+           "`simulate(spec, compiled_step=False)` takes every step that way.", "",
            "| scenario | cores | " + " | ".join(names) + " |",
            "|---|---|" + "---:|" * len(names)]  # fmt: skip
     for r in result["rows"]:

@@ -7,7 +7,9 @@ import math
 import numpy as np
 
 from .._jit import njit, prange
-from ..neighbors import _bucket, cell_box, in_cell
+from .._kernels import select_batch, select_batch_parallel
+from ..neighbors import _bucket, build_grid, cell_box, grid_knn, grid_knn_parallel, in_cell
+from ..steering import _toward, _turn_right, _update_blocked
 
 
 @njit
@@ -228,3 +230,127 @@ def all_arrived(goals, pos, tol, has_goal, cur, last):
         if math.sqrt(dist2) > tol[i]:
             return False
     return True
+
+
+@njit
+def contact_reach(rmax, vmax, dt):
+    """The distance [m] within which a pair of agents can touch during a step of ``dt``
+    [s]: twice the largest radius plus twice the largest speed's travel (and a hair)."""
+    return 2.0 * rmax + 2.0 * vmax * dt + 1e-9
+
+
+#: :func:`swarm_step`'s answers: the step is done, or it changed nothing and the caller
+#: runs the general step instead (a crowd the grid does not serve, an answer that is not
+#: finite, a contact reach beyond the grid).
+STEP_DONE = 0
+STEP_GENERAL = 1
+
+
+@njit
+def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, new_v, moved,
+               path, status_totals, par):  # fmt: skip
+    """One simulator step of a swarm that the compiled selection answers (no shapes,
+    circles, sensing, waypoints or turn-limited or acceleration dynamics), in one call:
+    the composition of the step's kernels in the simulator's order, each the one the
+    step-by-step path calls (:func:`solver.sim.engine.simulate` says which):
+
+    1. the hashed grid of the positions (:func:`solver.neighbors.build_grid`, with
+       :class:`~solver.neighbors.SpatialIndex`'s rule for when a grid serves);
+    2. the nearest neighbours (:func:`solver.neighbors.grid_knn`);
+    3. the preferred velocities: toward the goals (:func:`solver.steering._toward`), the
+       right-hand turn (:func:`solver.steering._turn_right`, agents at their goals
+       parked), the perturbation ``noise`` (drawn by the caller);
+    4. the selection (:func:`solver._kernels.select_batch`) into ``out``; a
+       non-cooperative agent flies its preferred velocity;
+    5. the continuous contact scan of the step's motion
+       (:func:`grid_contacts`, :func:`contact_totals`);
+    6. then, and only then, the state: the blocked shares
+       (:func:`solver.steering._update_blocked`), the status totals of the cooperative
+       agents, the motion (:func:`advance`) into ``moved``.
+
+    ``par``: the parallel kernels (over all of numba's threads) in steps 2, 4 and 5, the
+    same answers. Returns (``STEP_DONE`` or ``STEP_GENERAL``, nearest-neighbour distance
+    ratio, pairs in contact during the step, at its end, the smallest gap ratio, every
+    agent with a goal arrived). With ``STEP_GENERAL`` nothing the caller keeps between
+    steps (``path``, ``status_totals``, the blocked shares) has changed."""
+    (target, pref_speed, has_goal, fixed, tol, bias, bias_reach, blocked, smooth, noise,
+     cur, last) = steer  # fmt: skip
+    coords, order, start, spos, scell, mask, cell, max_occupancy = grid
+    nd, idx, d2 = nbrs
+    (method, radius, speed, margin, prio, coop, resp, obs_pos, obs_radius, obs_valid, limits,
+     tau, obstacle_tau, dt_sel, accel, weights, x_start, x_rows, X, chain_opt, tasks, block,
+     all_coop) = sel  # fmt: skip
+    radii, rmax, dt, tol_c, contact_max, best, counts = contact
+    n, d = pos.shape
+    far = 0.0 * nd
+    # 1. The grid (SpatialIndex: cell coordinates stay exact integers, cells not crowded).
+    for i in range(n):
+        for a in range(d):
+            if not abs(pos[i, a]) / cell < 2.0**40:
+                return STEP_GENERAL, far, 0, 0, far, False
+    inv_cell = 1.0 / cell
+    occupied = build_grid(pos, inv_cell, mask, coords, order, start, spos, scell)
+    if n / max(occupied, 1) > max_occupancy:
+        return STEP_GENERAL, far, 0, 0, far, False
+    # 2. The neighbours.
+    if par:
+        grid_knn_parallel(pos, coords, order, start, spos, scell, mask, inv_cell, nd, idx, d2)
+    else:
+        grid_knn(pos, coords, order, start, spos, scell, mask, inv_cell, nd, idx, d2)
+    # 3. The preferred velocities.
+    _toward(target, pos, pref_speed, has_goal, fixed, goal_pref)
+    for i in range(n):
+        for a in range(d):
+            pref[i, a] = goal_pref[i, a]
+    if bias != 0.0:
+        parked = np.empty(n, dtype=np.bool_)
+        at_goals(target, pos, tol, has_goal, cur, last, parked)
+        angle = np.empty(n)
+        turn = 0.5 * math.pi - bias
+        for i in range(n):
+            angle[i] = bias + turn * blocked[i]
+        _turn_right(pref, pos, idx, angle, bias_reach, parked)
+    if noise.shape[0]:
+        for i in range(n):
+            for a in range(d):
+                pref[i, a] = pref[i, a] + noise[i, a]
+    # 4. The selection.
+    if par:
+        select_batch_parallel(method, pos, vel, pref, radius, speed, margin, prio, coop, resp,
+                              idx, obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau,
+                              dt_sel, accel, weights, x_start, x_rows, X, chain_opt, out, tasks,
+                              block)  # fmt: skip
+    else:
+        select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
+                     obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt_sel, accel,
+                     weights, x_start, x_rows, X, chain_opt, out, tasks, block)  # fmt: skip
+    for i in range(n):
+        for a in range(d):
+            if not math.isfinite(out.v[i, a]):
+                return STEP_GENERAL, far, 0, 0, far, False
+            new_v[i, a] = out.v[i, a] if all_coop or coop[i] else pref[i, a]
+    # 5. The contact scan of the motion.
+    nearest = nearest_ratio(pos, idx, radii)
+    hits = 0
+    ends = 0
+    smallest = math.inf
+    if n >= 2:
+        reach = contact_reach(rmax, max_norm(new_v), dt)
+        if not reach <= contact_max:
+            return STEP_GENERAL, far, 0, 0, far, False
+        if par:
+            grid_contacts_parallel(pos, new_v, radii, dt, tol_c, coords, order, start, spos,
+                                   scell, mask, inv_cell, reach, best, counts)  # fmt: skip
+        else:
+            grid_contacts(pos, new_v, radii, dt, tol_c, coords, order, start, spos, scell, mask,
+                          inv_cell, reach, best, counts)  # fmt: skip
+        hits, ends, smallest = contact_totals(best, counts)
+    # 6. The state.
+    if bias != 0.0:
+        _update_blocked(blocked, goal_pref, new_v, smooth)
+    for i in range(n):
+        if all_coop or coop[i]:
+            status_totals[out.status[i]] += 1
+    advance(pos, new_v, dt, path, moved)
+    return (STEP_DONE, nearest, hits, ends, smallest,
+            all_arrived(target, moved, tol, has_goal, cur, last))  # fmt: skip

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from ..neighbors import SpatialIndex, parallel_for
 from ..obstacles import ShapeContacts
 from ._kernels import (
+    contact_reach,
     contact_totals,
     grid_contact_keys,
     grid_contacts,
@@ -145,8 +146,7 @@ class ContactTracker:
         if not np.any(running >= n * n):
             best = self._best_other
         if n >= 2:
-            vmax = max_norm(vel)
-            reach = 2.0 * self._rmax + 2.0 * vmax * dt + 1e-9
+            reach = contact_reach(self._rmax, max_norm(vel), dt)
             tree = cKDTree(pos)
             near = tree.query_pairs(reach, output_type="ndarray").astype(np.int64)
             _, nn = tree.query(pos, k=min(n, 13))
@@ -165,20 +165,25 @@ class ContactTracker:
         return best
 
     def _agent_contacts(
-        self, pos: Array, vel: Array, dt: float, reach: float, index: SpatialIndex | None
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64], float]:
+        self, pos: Array, vel: Array, dt: float, reach: float, index: SpatialIndex | None,
+        scanned: tuple[int, int, float] | None = None,
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], float]:  # fmt: skip
         """Agent pairs within ``reach`` [m]: keys in contact during the step, keys in
         contact at its end, smallest gap ratio. The step's grid when it can answer, else
-        a kd-tree's pairs; the same pair test either way."""
+        a kd-tree's pairs; the same pair test either way. ``scanned``: the grid scan's
+        totals (:func:`~solver.sim._kernels.contact_totals` of this motion and reach),
+        already computed by the compiled step."""
         n = self.n
         index = SpatialIndex(pos, reach) if index is None else index
         if index.covers(reach):
-            best = np.empty(n)
-            counts = np.empty((n, 2), dtype=np.int64)
-            scan = grid_contacts_parallel if parallel_for(n) else grid_contacts
             args = (pos, vel, self.radii, dt, CONTACT_TOL, *index.grid_args(), reach)
-            scan(*args, best, counts)
-            hits, ends, smallest = contact_totals(best, counts)
+            if scanned is None:
+                best = np.empty(n)
+                counts = np.empty((n, 2), dtype=np.int64)
+                scan = grid_contacts_parallel if parallel_for(n) else grid_contacts
+                scan(*args, best, counts)
+                scanned = contact_totals(best, counts)
+            hits, ends, smallest = scanned
             if not (hits or ends):  # the common case: no pair within contact distance
                 return _NO_KEYS, _NO_KEYS, smallest
             keys = np.empty(hits, dtype=np.int64)
@@ -199,10 +204,12 @@ class ContactTracker:
         )
 
     def _contacts(
-        self, pos: Array, vel: Array, dt: float, index: SpatialIndex | None = None
-    ) -> tuple[NDArray[np.int64], float]:
+        self, pos: Array, vel: Array, dt: float, index: SpatialIndex | None = None,
+        scanned: tuple[int, int, float] | None = None,
+    ) -> tuple[NDArray[np.int64], float]:  # fmt: skip
         """Keys of pairs in contact during [0, dt] and the smallest distance ratio of the
-        close pairs (also records, in ``self._sampled``, the keys in contact at t = dt)."""
+        close pairs (also records, in ``self._sampled``, the keys in contact at t = dt).
+        ``scanned``: as :meth:`_agent_contacts`'."""
         n = self.n
         keys: list[NDArray[np.int64]] = []
         sampled: list[NDArray[np.int64]] = []
@@ -215,8 +222,8 @@ class ContactTracker:
         rmax = self._rmax
         if n >= 2:
             # Any pair that can touch during the step starts within this distance.
-            k, s, best = self._agent_contacts(pos, vel, dt, 2.0 * rmax + 2.0 * vmax * dt + 1e-9,
-                                              index)  # fmt: skip
+            k, s, best = self._agent_contacts(pos, vel, dt, contact_reach(rmax, vmax, dt), index,
+                                              scanned)  # fmt: skip
             keys.append(k)
             sampled.append(s)
         if self.obs_tree is not None:
@@ -258,15 +265,17 @@ class ContactTracker:
         t0: float,
         nearest: float = np.inf,
         index: SpatialIndex | None = None,
+        scanned: tuple[int, int, float] | None = None,
     ) -> int:
         """Check the straight motion pos -> pos + vel dt; returns new collisions.
 
         ``nearest``: the smallest distance / sum of radii among nearest neighbours at the
         start of the step (known to the caller from its neighbour search); pairs that can
         touch within the step are checked continuously. ``index``: the step's
-        :class:`~solver.neighbors.SpatialIndex` of ``pos`` (reused, not rebuilt).
+        :class:`~solver.neighbors.SpatialIndex` of ``pos`` (reused, not rebuilt);
+        ``scanned``: its grid scan of this motion, already done (the compiled step's).
         """
-        keys, best = self._contacts(pos, vel, dt, index)
+        keys, best = self._contacts(pos, vel, dt, index, scanned)
         self.last_ratio = min(nearest, best)
         self.min_ratio = min(self.min_ratio, self.last_ratio)
         if self._initial_running.size:

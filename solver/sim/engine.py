@@ -30,19 +30,30 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from ..neighbors import SpatialIndex, find_neighbors
+from .. import _kernels as K
+from ..neighbors import (
+    GRID_MAX_OCCUPANCY,
+    GRID_MAX_RINGS,
+    GRID_MIN_AGENTS,
+    SpatialIndex,
+    find_neighbors,
+    grid_buffers,
+)
 from ..reachable import TurnLimits, contains, limits_from, project
-from ..select import select_velocities, swarm_selector
+from ..select import SwarmSelector, select_velocities, swarm_selector, work_split
 from ..steering import smoothing, toward, turn_angle, turn_right, update_blocked
 from ..types import STATUS_BY_CODE, Options
-from ._kernels import advance, all_arrived, at_goals, nearest_ratio
-from .collisions import ContactTracker
+from ._kernels import STEP_DONE, advance, all_arrived, at_goals, nearest_ratio, swarm_step
+from .collisions import CONTACT_TOL, ContactTracker
 from .sensing import Sensing, SensingConfig
 
 Array = NDArray[np.float64]
 
-#: The phases of a step timed in ``SimResult.extra["phase_s"]`` (seconds over the run).
-PHASES = ("index", "neighbors", "select", "collisions", "other")
+#: The phases of a step timed in ``SimResult.extra["phase_s"]`` (seconds over the run):
+#: on the step-by-step path the index build, the neighbour query, the selection, the
+#: collision check and the rest; a compiled step (:class:`CompiledStep`) is one phase,
+#: with the collision bookkeeping and the rest beside it.
+PHASES = ("index", "neighbors", "select", "collisions", "compiled", "other")
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,11 +189,92 @@ class StepRecorder(Protocol):
         preferred velocities it started from [m/s] and the status code per agent."""
 
 
+class CompiledStep:
+    """A whole step in one compiled call (:func:`solver.sim._kernels.swarm_step`) for a
+    swarm whose step needs nothing but the kernels (see :meth:`of`); the buffers it
+    reuses between steps. Its answers are the step-by-step path's, bit for bit
+    (tests/solver/test_compiled_step.py); a step it cannot take (a crowd the grid does
+    not serve, an answer that is not finite, a contact reach beyond the grid) it leaves
+    to that path, having changed nothing."""
+
+    def __init__(self, spec: SwarmSpec, selector: SwarmSelector, tracker: ContactTracker,
+                 has_goal: NDArray[np.bool_], J: int) -> None:  # fmt: skip
+        n, d = spec.n, spec.dim
+        opts = spec.options
+        self.n, self.d, self.J = n, d, J
+        self.selector = selector
+        self.cell = float(opts.neighbor_distance)
+        self.grid = grid_buffers(n)
+        no_wp = np.zeros(0, dtype=np.int64)
+        reach = spec.bias_distance if spec.bias_distance is not None else opts.neighbor_distance
+        f64 = np.ascontiguousarray
+        # swarm_step's steering arguments around the blocked shares and the noise.
+        self.goals = (f64(spec.goals, dtype=float), f64(spec.preferred_speeds, dtype=float), has_goal,
+                      f64(spec.preferred_velocities, dtype=float), f64(spec.goal_tolerance, dtype=float),
+                      float(spec.right_hand_bias), float(reach))  # fmt: skip
+        self.waypoints = (np.zeros(n, dtype=np.int64), no_wp)
+        self.smooth = smoothing(spec.dt, spec.block_time)
+        self.no_noise = np.zeros((0, d))
+        self.idx = np.empty((n, J), dtype=np.int64)
+        self.d2 = np.empty((n, J))
+        self.contact = (np.ascontiguousarray(spec.radii, dtype=float), tracker._rmax, float(spec.dt),
+                        CONTACT_TOL, GRID_MAX_RINGS * self.cell, np.empty(n),
+                        np.empty((n, 2), dtype=np.int64))  # fmt: skip
+        self.goal_pref = np.empty((n, d))
+        self._split: tuple[int, int] | None = None
+        self._sel: tuple[Any, ...] = ()
+
+    @classmethod
+    def of(cls, spec: SwarmSpec, selector: SwarmSelector | None, tracker: ContactTracker,
+           has_goal: NDArray[np.bool_]) -> CompiledStep | None:  # fmt: skip
+        """The compiled step of ``spec``, or None when its step needs more than the kernels:
+        no compiled selection (shapes, turn limits, an external solver), obstacles,
+        sensing, waypoints, turn-limited or acceleration dynamics, fewer agents than the
+        grid serves, no neighbours."""
+        opts = spec.options
+        n = spec.n
+        J = min(opts.max_neighbors, max(n - 1, 0))
+        cell = float(opts.neighbor_distance)
+        if (selector is None or spec.sensing is not None or spec.waypoints is not None
+                or spec.model != "velocity" or n < GRID_MIN_AGENTS or J < 1
+                or not (math.isfinite(cell) and cell > 0.0) or tracker.obs_tree is not None
+                or tracker.shapes is not None or selector.step_args(J, 1, 1) is None):  # fmt: skip
+            return None
+        return cls(spec, selector, tracker, has_goal, J)
+
+    def step(self, pos: Array, vel: Array, noise: Array | None, blocked: Array, path: Array,
+             status_totals: NDArray[np.int64]) -> tuple[Any, ...] | None:  # fmt: skip
+        """One step: (new velocities, new positions, preferred velocities, statuses,
+        nearest-neighbour ratio, the contact scan's totals, every goal reached, the index
+        of ``pos`` the kernel built), or None when the step-by-step path must take it
+        (nothing has changed)."""
+        n, d = self.n, self.d
+        split = work_split(n)
+        if split != self._split:
+            self._split = split
+            self._sel = self.selector.step_args(self.J, *split)  # type: ignore[assignment]
+        steer = (*self.goals, blocked, self.smooth, self.no_noise if noise is None else noise,
+                 *self.waypoints)  # fmt: skip
+        out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
+                         np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
+        pref, new_v, moved = np.empty((n, d)), np.empty((n, d)), np.empty((n, d))
+        code, nearest, hits, ends, smallest, done = swarm_step(
+            pos, vel, steer, (*self.grid, self.cell, GRID_MAX_OCCUPANCY),
+            (self.cell, self.idx, self.d2), self._sel, self.contact, out, self.goal_pref, pref,
+            new_v, moved, path, status_totals, split[0] > 1,
+        )  # fmt: skip
+        if code != STEP_DONE:
+            return None
+        return (new_v, moved, pref, out.status, nearest, (hits, ends, smallest), done,
+                SpatialIndex.of_grid(pos, self.cell, self.grid))  # fmt: skip
+
+
 def simulate(
     spec: SwarmSpec,
     record_frames: int = 0,
     progress: Any = None,
     recorder: StepRecorder | None = None,
+    compiled_step: bool = True,
 ) -> SimResult:
     """Run the scenario until every agent is at its goal at once, or max_steps.
 
@@ -191,6 +283,9 @@ def simulate(
         record_frames: keep about this many position frames (for plots); 0 for none.
         progress: optional callable(step) called after each step.
         recorder: optional; handed the initial state and every step, as simulated.
+        compiled_step: take each step in one compiled call where the scenario allows
+            (:class:`CompiledStep`); False: always step by step (the same answers, and
+            each phase timed on its own in ``extra["phase_s"]``).
     """
     opts = spec.options
     n = spec.n
@@ -256,6 +351,7 @@ def simulate(
         shapes=spec.shapes, max_turn_rates=spec.max_turn_rates, min_speeds=spec.min_speeds,
         max_climb_angles=spec.max_climb_angles,
     )  # fmt: skip
+    compiled = CompiledStep.of(spec, selector, tracker, has_goal) if compiled_step else None
     if any_goal and arrived(pos).all():
         makespan = 0.0
     if recorder is not None:
@@ -264,87 +360,105 @@ def simulate(
         if makespan is not None and spec.stop_when_arrived:
             break
         t0 = time.perf_counter()
-        index = SpatialIndex(pos, opts.neighbor_distance)
-        t1 = time.perf_counter()
-        idx = find_neighbors(pos, opts.neighbor_distance, opts.max_neighbors, index=index)
-        t2 = time.perf_counter()
-        goal_pref = np.empty_like(pos)
-        toward(target(), pos, spec.preferred_speeds, has_goal, spec.preferred_velocities, goal_pref)
-        pref = goal_pref
-        if spec.right_hand_bias:
-            # Agents holding at their goals are not traffic: no roundabout around them.
-            parked = arrived(pos) & has_goal if any_goal else None
-            pref = turn_right(pref, pos, idx, turn_angle(spec.right_hand_bias, blocked), reach,
-                              parked)  # fmt: skip
-        if spec.perturbation:
-            pref = pref + rng.normal(scale=spec.perturbation, size=pref.shape)
-        own_p, own_v, nbrs, perceived = pos, vel, idx, None
-        if sensing is not None:
-            # The avoidance sees beacons and tracks; collisions stay on the true states.
-            per = sensing.perceive(step * spec.dt, pos, vel, idx)
-            own_p, own_v, nbrs = per.own_position, per.own_velocity, per.neighbors
-            perceived = (per.position, per.velocity, per.margin_m)
-        t3 = time.perf_counter()
-        sel = None if selector is None or perceived is not None else (
-            selector.select(own_p, own_v, pref, nbrs)
-        )  # fmt: skip
-        if sel is None:
-            sel = select_velocities(
-                own_p, own_v, pref, spec.radii, spec.max_speeds, priorities=spec.priorities,
-                cooperative=spec.cooperative, obstacles=spec.obstacles,
-                obstacle_radii=spec.obstacle_radii, options=opts, neighbors=nbrs,
-                validate=False, shapes=spec.shapes, max_turn_rates=spec.max_turn_rates,
-                min_speeds=spec.min_speeds, max_climb_angles=spec.max_climb_angles,
-                neighbor_states=perceived,
+        # The perturbation of this step's preferred velocities (drawn whichever path
+        # takes the step: the run's stream is the same).
+        noise = rng.normal(scale=spec.perturbation, size=pos.shape) if spec.perturbation else None
+        fast = None if compiled is None else compiled.step(pos, vel, noise, blocked, path,
+                                                             status_totals)  # fmt: skip
+        if fast is not None:
+            new_v, moved, pref, status, nearest, scanned, done, grid = fast
+            t1 = time.perf_counter()
+            tracker.step(pos, new_v, spec.dt, step * spec.dt, nearest, grid, scanned)
+            vel, pos = new_v, moved
+            phase[3:5] += (time.perf_counter() - t1, t1 - t0)
+            done = any_goal and done
+        else:
+            index = SpatialIndex(pos, opts.neighbor_distance)
+            t1 = time.perf_counter()
+            idx = find_neighbors(pos, opts.neighbor_distance, opts.max_neighbors, index=index)
+            t2 = time.perf_counter()
+            goal_pref = np.empty_like(pos)
+            toward(
+                target(), pos, spec.preferred_speeds, has_goal, spec.preferred_velocities, goal_pref
+            )
+            pref = goal_pref
+            if spec.right_hand_bias:
+                # Agents holding at their goals are not traffic: no roundabout around them.
+                parked = arrived(pos) & has_goal if any_goal else None
+                pref = turn_right(pref, pos, idx, turn_angle(spec.right_hand_bias, blocked), reach,
+                                  parked)  # fmt: skip
+            if noise is not None:
+                pref = pref + noise
+            own_p, own_v, nbrs, perceived = pos, vel, idx, None
+            if sensing is not None:
+                # The avoidance sees beacons and tracks; collisions stay on the true states.
+                per = sensing.perceive(step * spec.dt, pos, vel, idx)
+                own_p, own_v, nbrs = per.own_position, per.own_velocity, per.neighbors
+                perceived = (per.position, per.velocity, per.margin_m)
+            t3 = time.perf_counter()
+            sel = None if selector is None or perceived is not None else (
+                selector.select(own_p, own_v, pref, nbrs)
             )  # fmt: skip
-        t4 = time.perf_counter()
-        new_v = sel.velocities if all_coop else np.where(coop_col, sel.velocities, pref)
-        if turn_model:
-            new_v = new_v.copy()
-            for i, lim in limits:
-                # Every answer is checked against the true reachable set, then flown
-                # through the dynamics (the identity on reachable velocities).
-                if spec.cooperative[i] and not contains(
-                    new_v[i], vel[i], float(spec.max_speeds[i]), lim, spec.dt, tol=1e-6
-                ):
-                    unreachable += 1
-                new_v[i] = project(new_v[i], vel[i], float(spec.max_speeds[i]), lim, spec.dt)
-        if spec.model == "acceleration" and dv is not None:
-            change = new_v - vel
-            norm = np.linalg.norm(change, axis=1, keepdims=True)
-            new_v = vel + np.where(norm > dv, change * (dv / np.where(norm > 0, norm, 1.0)), change)
-        if spec.right_hand_bias:
-            update_blocked(blocked, goal_pref, new_v, smooth)
-        codes = sel.status if all_coop else sel.status[spec.cooperative]
-        status_totals += np.bincount(codes, minlength=len(STATUS_BY_CODE))
-        t5 = time.perf_counter()
-        nearest = nearest_ratio(pos, idx, spec.radii)
-        tracker.step(pos, new_v, spec.dt, step * spec.dt, nearest, index)
-        t6 = time.perf_counter()
-        vel = new_v
-        moved = np.empty_like(pos)
-        advance(pos, vel, spec.dt, path, moved)
-        pos = moved
-        if last is not None:
-            # Next waypoint once within tolerance of the current one.
-            near = np.linalg.norm(target() - pos, axis=1) <= spec.goal_tolerance
-            cur = np.where(near & (cur < last), cur + 1, cur)
-        t7 = time.perf_counter()
-        phase += (t1 - t0, t2 - t1, (sel.build_us + sel.solve_us) * 1e-6, t6 - t5,
-                  (t3 - t2) + (t4 - t3 - (sel.build_us + sel.solve_us) * 1e-6) + (t5 - t4) + (t7 - t6))  # fmt: skip
+            if sel is None:
+                sel = select_velocities(
+                    own_p, own_v, pref, spec.radii, spec.max_speeds, priorities=spec.priorities,
+                    cooperative=spec.cooperative, obstacles=spec.obstacles,
+                    obstacle_radii=spec.obstacle_radii, options=opts, neighbors=nbrs,
+                    validate=False, shapes=spec.shapes, max_turn_rates=spec.max_turn_rates,
+                    min_speeds=spec.min_speeds, max_climb_angles=spec.max_climb_angles,
+                    neighbor_states=perceived,
+                )  # fmt: skip
+            t4 = time.perf_counter()
+            new_v = sel.velocities if all_coop else np.where(coop_col, sel.velocities, pref)
+            if turn_model:
+                new_v = new_v.copy()
+                for i, lim in limits:
+                    # Every answer is checked against the true reachable set, then flown
+                    # through the dynamics (the identity on reachable velocities).
+                    if spec.cooperative[i] and not contains(
+                        new_v[i], vel[i], float(spec.max_speeds[i]), lim, spec.dt, tol=1e-6
+                    ):
+                        unreachable += 1
+                    new_v[i] = project(new_v[i], vel[i], float(spec.max_speeds[i]), lim, spec.dt)
+            if spec.model == "acceleration" and dv is not None:
+                change = new_v - vel
+                norm = np.linalg.norm(change, axis=1, keepdims=True)
+                new_v = vel + np.where(
+                    norm > dv, change * (dv / np.where(norm > 0, norm, 1.0)), change
+                )
+            if spec.right_hand_bias:
+                update_blocked(blocked, goal_pref, new_v, smooth)
+            codes = sel.status if all_coop else sel.status[spec.cooperative]
+            status_totals += np.bincount(codes, minlength=len(STATUS_BY_CODE))
+            t5 = time.perf_counter()
+            nearest = nearest_ratio(pos, idx, spec.radii)
+            tracker.step(pos, new_v, spec.dt, step * spec.dt, nearest, index)
+            t6 = time.perf_counter()
+            vel = new_v
+            moved = np.empty_like(pos)
+            advance(pos, vel, spec.dt, path, moved)
+            pos = moved
+            if last is not None:
+                # Next waypoint once within tolerance of the current one.
+                near = np.linalg.norm(target() - pos, axis=1) <= spec.goal_tolerance
+                cur = np.where(near & (cur < last), cur + 1, cur)
+            t7 = time.perf_counter()
+            phase += (t1 - t0, t2 - t1, (sel.build_us + sel.solve_us) * 1e-6, t6 - t5, 0.0,
+                      (t3 - t2) + (t4 - t3 - (sel.build_us + sel.solve_us) * 1e-6) + (t5 - t4) + (t7 - t6))  # fmt: skip
+            if turn_model:
+                done = any_goal and bool(arrived(pos).all())
+            else:
+                done = any_goal and all_arrived(spec.goals, pos, spec.goal_tolerance, has_goal, cur,
+                                                last_or_none)  # fmt: skip
+            status = sel.status
         step_ms.append((time.perf_counter() - t0) * 1e3)
         if recorder is not None:
-            recorder.step(pos, vel, pref, sel.status)
+            recorder.step(pos, vel, pref, status)
         trace.append(tracker.last_ratio)
         steps = step + 1
         if every and steps % every == 0:
             frames.append(pos.copy())
             frame_t.append(steps * spec.dt)
-        if turn_model:
-            done = any_goal and bool(arrived(pos).all())
-        else:
-            done = any_goal and all_arrived(spec.goals, pos, spec.goal_tolerance, has_goal, cur,
-                                            last_or_none)  # fmt: skip
         if makespan is None and done:
             makespan = steps * spec.dt
         if progress is not None:
@@ -411,7 +525,8 @@ _WARM = False
 
 def warmup() -> None:
     """Load every compiled kernel a simulation uses (once per process), so that no run's
-    step times include it: a few steps of a tiny 2D and 3D scene, with an obstacle."""
+    step times include it: a few steps of a tiny 2D and 3D scene with an obstacle, and of
+    one the hashed grid serves (the grid and the compiled step)."""
     global _WARM
     if _WARM:
         return
@@ -419,15 +534,18 @@ def warmup() -> None:
 
     warm_select()
     for d in (2, 3):
-        P = np.zeros((3, d))
-        P[:, 0] = (-2.0, 2.0, 0.0)
-        P[2, 1] = 1.5
-        spec = SwarmSpec(
-            dt=0.1, max_steps=3, positions=P, goals=-P, velocities=np.zeros_like(P),
-            preferred_velocities=np.zeros_like(P), radii=np.full(3, 0.4), max_speeds=np.ones(3),
-            preferred_speeds=np.ones(3), priorities=np.ones(3), cooperative=np.ones(3, dtype=bool),
-            goal_tolerance=np.full(3, 0.4), obstacles=np.full((1, d), 5.0), obstacle_radii=np.ones(1),
-            options=Options(time_step=0.1), right_hand_bias=0.1,
-        )  # fmt: skip
-        simulate(spec)
+        for n in (3, GRID_MIN_AGENTS):
+            P = np.zeros((n, d))
+            P[:, 0] = np.arange(n) * 2.0 - n
+            P[2, 1] = 1.5
+            spec = SwarmSpec(
+                dt=0.1, max_steps=3, positions=P, goals=-P, velocities=np.zeros_like(P),
+                preferred_velocities=np.zeros_like(P), radii=np.full(n, 0.4), max_speeds=np.ones(n),
+                preferred_speeds=np.ones(n), priorities=np.ones(n), cooperative=np.ones(n, dtype=bool),
+                goal_tolerance=np.full(n, 0.4),
+                obstacles=np.full((1, d), 5.0) if n == 3 else np.zeros((0, d)),
+                obstacle_radii=np.ones(1) if n == 3 else np.zeros(0),
+                options=Options(time_step=0.1), right_hand_bias=0.1,
+            )  # fmt: skip
+            simulate(spec)
     _WARM = True

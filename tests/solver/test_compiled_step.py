@@ -1,0 +1,103 @@
+"""The simulator's compiled step (solver.sim.engine.CompiledStep) against the
+step-by-step path: the same run, bit for bit, whichever path takes each step."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from app.scenarios.format import to_spec
+from solver.select import swarm_selector
+from solver.sim import simulate
+from solver.sim.collisions import ContactTracker
+from solver.sim.engine import CompiledStep, SwarmSpec
+from solver.sim.generators import circle, sphere
+
+
+def _both(spec: SwarmSpec) -> tuple[object, object]:
+    frames = spec.max_steps  # every step's positions
+    fast = simulate(spec, record_frames=frames)
+    slow = simulate(spec, record_frames=frames, compiled_step=False)
+    return fast, slow
+
+
+def _assert_same_run(fast, slow) -> None:  # type: ignore[no-untyped-def]
+    assert fast.steps == slow.steps
+    assert np.array_equal(fast.trajectory, slow.trajectory)
+    assert np.array_equal(fast.separation_trace, slow.separation_trace)
+    assert np.array_equal(fast.path_ratio, slow.path_ratio, equal_nan=True)
+    assert fast.status_counts == slow.status_counts
+    for key in ("collisions", "obstacle_collisions", "initial_overlaps", "min_separation_ratio",
+                "makespan_s", "all_reached", "first_collision_s"):  # fmt: skip
+        assert getattr(fast, key) == getattr(slow, key), key
+    assert fast.extra["worst_pairs"] == slow.extra["worst_pairs"]
+    assert fast.extra["sampled_collisions"] == slow.extra["sampled_collisions"]
+    assert fast.extra["min_separation_ratio_apart"] == slow.extra["min_separation_ratio_apart"]
+    assert slow.extra["phase_s"]["compiled"] == 0.0
+
+
+def _circle(n: int, steps: int, **kw: object) -> SwarmSpec:
+    spec = to_spec(circle(agents=n, max_steps=steps))
+    return dataclasses.replace(spec, **kw) if kw else spec
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        _circle(40, 160),  # the right-hand remedy on (the generator's default)
+        _circle(40, 160, right_hand_bias=0.0, perturbation=1e-3, seed=5),
+        _circle(150, 60),  # from PARALLEL_MIN_AGENTS: the parallel kernels where allowed
+        to_spec(sphere(agents=60, radius=12.0, max_steps=80)),
+    ],
+    ids=["circle-40", "circle-40-noise", "circle-150", "sphere-60"],
+)
+def test_the_compiled_step_is_the_step_by_step_run(spec: SwarmSpec) -> None:
+    fast, slow = _both(spec)
+    assert fast.extra["phase_s"]["compiled"] > 0.0  # it did take the steps
+    _assert_same_run(fast, slow)
+
+
+def test_collisions_and_non_cooperative_agents_count_the_same() -> None:
+    # Every other agent flies straight through the middle: contacts happen, and the
+    # tracker's pair keys come from the compiled step's grid.
+    spec = _circle(40, 200)
+    coop = np.arange(spec.n) % 2 == 0
+    fast, slow = _both(dataclasses.replace(spec, cooperative=coop))
+    assert fast.collisions > 0
+    _assert_same_run(fast, slow)
+
+
+def _compiled(s: SwarmSpec) -> CompiledStep | None:
+    sel = swarm_selector(s.options, s.radii, s.max_speeds, dim=s.dim)
+    tracker = ContactTracker(s.radii, s.obstacles, s.obstacle_radii, s.shapes)
+    return CompiledStep.of(s, sel, tracker, ~np.isnan(s.goals[:, 0]))
+
+
+def test_a_crowd_the_grid_does_not_serve_goes_step_by_step() -> None:
+    # 200 agents packed into a few cells of 15 m (the neighbour distance): the kd-tree's
+    # case. The compiled step declines each step, changing nothing, and the step-by-step
+    # path takes it.
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-12.0, 12.0, (200, 2))
+    spec = dataclasses.replace(_circle(200, 20), positions=P, goals=-P, velocities=np.zeros_like(P))
+    step = _compiled(spec)
+    assert step is not None
+    blocked, path, totals = np.zeros(200), np.zeros(200), np.zeros(4, dtype=np.int64)
+    assert step.step(P, np.zeros_like(P), None, blocked, path, totals) is None
+    assert not blocked.any() and not path.any() and not totals.any()
+    fast, slow = _both(spec)
+    assert fast.extra["phase_s"]["compiled"] == 0.0
+    _assert_same_run(fast, slow)
+
+
+def test_scenarios_the_kernels_do_not_cover_take_the_step_by_step_path() -> None:
+    spec = _circle(20, 10)
+    compiled = _compiled
+    assert compiled(spec) is not None
+    with_obstacle = dataclasses.replace(spec, obstacles=np.zeros((1, 2)), obstacle_radii=np.ones(1))
+    assert compiled(with_obstacle) is None
+    assert compiled(dataclasses.replace(spec, model="acceleration", max_acceleration=1.0)) is None
+    few = to_spec(circle(agents=8, max_steps=10))
+    assert compiled(few) is None
