@@ -234,7 +234,7 @@ async def avoid_columns(request: Request) -> Response:
     m = request.app.state.metrics
     for status, k in counts.items():
         if k:
-            m.answers.labels(status).inc(k)
+            m.child("answers", status).inc(k)
     vel = res.velocities + 0.0  # + 0.0: no -0.0 in the answer
     body: dict[str, Any] = {
         "status": _NAMES[res.status].tolist(),

@@ -246,7 +246,7 @@ class HeavyGate:
         scope["route"] = _AVOID_ROUTE  # for the metrics' route label
         if code == 200:
             metrics: Metrics = scope["app"].state.metrics
-            metrics.answers.labels(body["status"]).inc()
+            metrics.child("answers", body["status"]).inc()
             metrics.solve.observe(body["solve_time_us"] / 1e6)
         await _send_json(send, code, body)
 

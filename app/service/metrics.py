@@ -54,6 +54,17 @@ class Metrics:
             self.registry.register(_JobCollector(job_counts))
 
         self._job_counts = job_counts
+        # Each label set's child, looked up once (prometheus_client's labels() validates
+        # and locks on every call: a few µs per request that a dict lookup saves).
+        self._children: dict[tuple[str, ...], Any] = {}
+
+    def child(self, metric: str, *labels: str) -> Any:
+        """``getattr(self, metric).labels(*labels)``, cached per label set."""
+        key = (metric, *labels)
+        found = self._children.get(key)
+        if found is None:
+            found = self._children[key] = getattr(self, metric).labels(*labels)
+        return found
 
     def render(self) -> bytes:
         if not self.shared:
@@ -106,5 +117,5 @@ class RequestMetrics:
         finally:
             route = scope.get("route")
             path = getattr(route, "path", None) or "unmatched"
-            self.metrics.requests.labels(path, scope.get("method", ""), str(code[0])).inc()
-            self.metrics.latency.labels(path).observe(time.perf_counter() - t0)
+            self.metrics.child("requests", path, scope.get("method", ""), str(code[0])).inc()
+            self.metrics.child("latency", path).observe(time.perf_counter() - t0)

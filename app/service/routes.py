@@ -98,7 +98,7 @@ async def avoid(req: AvoidRequest, request: Request) -> dict[str, Any]:
                 f"{req.options.solver} ran past {cfg.time_budget_ms} ms"
             )
     m = request.app.state.metrics
-    m.answers.labels(out["status"]).inc()
+    m.child("answers", out["status"]).inc()
     m.solve.observe(out["solve_time_us"] / 1e6)
     return out
 
@@ -136,7 +136,7 @@ async def batch_answer(
     m = state.metrics
     for status, n in body["status_counts"].items():
         if n:
-            m.answers.labels(status).inc(n)
+            m.child("answers", status).inc(n)
     # Built to the documented AvoidBatchResponse; re-validating 1000 answers would cost
     # more than the selection itself.
     return 200, body, None
