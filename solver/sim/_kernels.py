@@ -239,11 +239,12 @@ def contact_reach(rmax, vmax, dt):
     return 2.0 * rmax + 2.0 * vmax * dt + 1e-9
 
 
-#: :func:`swarm_step`'s answers: the step is done, or it changed nothing and the caller
-#: runs the general step instead (a crowd the grid does not serve, an answer that is not
-#: finite, a contact reach beyond the grid).
+#: :func:`swarm_step`'s answers: the step is done; or it changed nothing and the caller
+#: runs the general step instead, declined at once (a crowd the grid does not serve) or
+#: after the selection (an answer that is not finite, a contact reach beyond the grid).
 STEP_DONE = 0
-STEP_GENERAL = 1
+STEP_CROWDED = 1
+STEP_UNSERVED = 2
 
 
 @njit
@@ -269,10 +270,11 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
        agents, the motion (:func:`advance`) into ``moved``.
 
     ``par``: the parallel kernels (over all of numba's threads) in steps 2, 4 and 5, the
-    same answers. Returns (``STEP_DONE`` or ``STEP_GENERAL``, nearest-neighbour distance
-    ratio, pairs in contact during the step, at its end, the smallest gap ratio, every
-    agent with a goal arrived). With ``STEP_GENERAL`` nothing the caller keeps between
-    steps (``path``, ``status_totals``, the blocked shares) has changed."""
+    same answers. Returns (``STEP_DONE``, ``STEP_CROWDED`` or ``STEP_UNSERVED``,
+    nearest-neighbour distance ratio, pairs in contact during the step, at its end, the
+    smallest gap ratio, every agent with a goal arrived). When declined, nothing the
+    caller keeps between steps (``path``, ``status_totals``, the blocked shares) has
+    changed."""
     (target, pref_speed, has_goal, fixed, tol, bias, bias_reach, blocked, smooth, noise,
      cur, last) = steer  # fmt: skip
     coords, order, start, spos, scell, mask, cell, max_occupancy = grid
@@ -287,11 +289,11 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     for i in range(n):
         for a in range(d):
             if not abs(pos[i, a]) / cell < 2.0**40:
-                return STEP_GENERAL, far, 0, 0, far, False
+                return STEP_CROWDED, far, 0, 0, far, False
     inv_cell = 1.0 / cell
     occupied = build_grid(pos, inv_cell, mask, coords, order, start, spos, scell)
     if n / max(occupied, 1) > max_occupancy:
-        return STEP_GENERAL, far, 0, 0, far, False
+        return STEP_CROWDED, far, 0, 0, far, False
     # 2. The neighbours.
     if par:
         grid_knn_parallel(pos, coords, order, start, spos, scell, mask, inv_cell, nd, idx, d2)
@@ -327,7 +329,7 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     for i in range(n):
         for a in range(d):
             if not math.isfinite(out.v[i, a]):
-                return STEP_GENERAL, far, 0, 0, far, False
+                return STEP_UNSERVED, far, 0, 0, far, False
             new_v[i, a] = out.v[i, a] if all_coop or coop[i] else pref[i, a]
     # 5. The contact scan of the motion.
     nearest = nearest_ratio(pos, idx, radii)
@@ -337,7 +339,7 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     if n >= 2:
         reach = contact_reach(rmax, max_norm(new_v), dt)
         if not reach <= contact_max:
-            return STEP_GENERAL, far, 0, 0, far, False
+            return STEP_UNSERVED, far, 0, 0, far, False
         if par:
             grid_contacts_parallel(pos, new_v, radii, dt, tol_c, coords, order, start, spos,
                                    scell, mask, inv_cell, reach, best, counts)  # fmt: skip

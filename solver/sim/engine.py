@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -43,7 +43,15 @@ from ..reachable import TurnLimits, contains, limits_from, project
 from ..select import SwarmSelector, select_velocities, swarm_selector, work_split
 from ..steering import smoothing, toward, turn_angle, turn_right, update_blocked
 from ..types import STATUS_BY_CODE, Options
-from ._kernels import STEP_DONE, advance, all_arrived, at_goals, nearest_ratio, swarm_step
+from ._kernels import (
+    STEP_DONE,
+    STEP_UNSERVED,
+    advance,
+    all_arrived,
+    at_goals,
+    nearest_ratio,
+    swarm_step,
+)
 from .collisions import CONTACT_TOL, ContactTracker
 from .sensing import Sensing, SensingConfig
 
@@ -195,7 +203,11 @@ class CompiledStep:
     reuses between steps. Its answers are the step-by-step path's, bit for bit
     (tests/solver/test_compiled_step.py); a step it cannot take (a crowd the grid does
     not serve, an answer that is not finite, a contact reach beyond the grid) it leaves
-    to that path, having changed nothing."""
+    to that path, having changed nothing. The last two are found after the selection,
+    which the step-by-step path then does again: after ``GIVE_UP`` such steps in a row
+    (a run whose speeds outgrow the grid) it leaves the rest of the run to that path."""
+
+    GIVE_UP = 3
 
     def __init__(self, spec: SwarmSpec, selector: SwarmSelector, tracker: ContactTracker,
                  has_goal: NDArray[np.bool_], J: int) -> None:  # fmt: skip
@@ -221,6 +233,7 @@ class CompiledStep:
                         CONTACT_TOL, GRID_MAX_RINGS * self.cell, np.empty(n),
                         np.empty((n, 2), dtype=np.int64))  # fmt: skip
         self.goal_pref = np.empty((n, d))
+        self.unserved = 0  # steps in a row declined after the selection
         self._split: tuple[int, int] | None = None
         self._sel: tuple[Any, ...] = ()
 
@@ -249,6 +262,8 @@ class CompiledStep:
         of ``pos`` the kernel built), or None when the step-by-step path must take it
         (nothing has changed)."""
         n, d = self.n, self.d
+        if self.unserved >= self.GIVE_UP:
+            return None
         split = work_split(n)
         if split != self._split:
             self._split = split
@@ -264,7 +279,9 @@ class CompiledStep:
             new_v, moved, path, status_totals, split[0] > 1,
         )  # fmt: skip
         if code != STEP_DONE:
+            self.unserved = self.unserved + 1 if code == STEP_UNSERVED else 0
             return None
+        self.unserved = 0
         return (new_v, moved, pref, out.status, nearest, (hits, ends, smallest), done,
                 SpatialIndex.of_grid(pos, self.cell, self.grid))  # fmt: skip
 
@@ -287,6 +304,10 @@ def simulate(
             (:class:`CompiledStep`); False: always step by step (the same answers, and
             each phase timed on its own in ``extra["phase_s"]``).
     """
+    # The arrays every kernel reads, in the kernels' types (a float32 or 0/1 array would
+    # otherwise be read as given by some and converted by others).
+    spec = replace(spec, radii=np.ascontiguousarray(spec.radii, dtype=float),
+                   cooperative=np.ascontiguousarray(spec.cooperative, dtype=bool))  # fmt: skip
     opts = spec.options
     n = spec.n
     rng = np.random.default_rng(spec.seed)
@@ -359,20 +380,23 @@ def simulate(
     for step in range(spec.max_steps):
         if makespan is not None and spec.stop_when_arrived:
             break
-        t0 = time.perf_counter()
+        t0 = t_step = time.perf_counter()
         # The perturbation of this step's preferred velocities (drawn whichever path
         # takes the step: the run's stream is the same).
         noise = rng.normal(scale=spec.perturbation, size=pos.shape) if spec.perturbation else None
         fast = None if compiled is None else compiled.step(pos, vel, noise, blocked, path,
                                                              status_totals)  # fmt: skip
+        t_tried = time.perf_counter()
         if fast is not None:
             new_v, moved, pref, status, nearest, scanned, done, grid = fast
-            t1 = time.perf_counter()
             tracker.step(pos, new_v, spec.dt, step * spec.dt, nearest, grid, scanned)
             vel, pos = new_v, moved
-            phase[3:5] += (time.perf_counter() - t1, t1 - t0)
+            phase[3:5] += (time.perf_counter() - t_tried, t_tried - t0)
             done = any_goal and done
         else:
+            # The noise and a declined compiled attempt count as "other".
+            phase[5] += t_tried - t0
+            t0 = t_tried
             index = SpatialIndex(pos, opts.neighbor_distance)
             t1 = time.perf_counter()
             idx = find_neighbors(pos, opts.neighbor_distance, opts.max_neighbors, index=index)
@@ -451,7 +475,7 @@ def simulate(
                 done = any_goal and all_arrived(spec.goals, pos, spec.goal_tolerance, has_goal, cur,
                                                 last_or_none)  # fmt: skip
             status = sel.status
-        step_ms.append((time.perf_counter() - t0) * 1e3)
+        step_ms.append((time.perf_counter() - t_step) * 1e3)
         if recorder is not None:
             recorder.step(pos, vel, pref, status)
         trace.append(tracker.last_ratio)

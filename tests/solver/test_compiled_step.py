@@ -101,3 +101,32 @@ def test_scenarios_the_kernels_do_not_cover_take_the_step_by_step_path() -> None
     assert compiled(dataclasses.replace(spec, model="acceleration", max_acceleration=1.0)) is None
     few = to_spec(circle(agents=8, max_steps=10))
     assert compiled(few) is None
+
+
+def test_arrays_of_other_types_give_the_same_run() -> None:
+    # float32 radii and a 0/1 cooperative column: read alike by every kernel of both paths.
+    spec = _circle(40, 120)
+    coop = (np.arange(spec.n) % 3 != 0).astype(np.int64)
+    odd = dataclasses.replace(spec, radii=spec.radii.astype(np.float32), cooperative=coop)
+    fast, slow = _both(odd)
+    _assert_same_run(fast, slow)
+    ref = simulate(dataclasses.replace(spec, cooperative=coop.astype(bool)), record_frames=120)
+    assert fast.status_counts == ref.status_counts
+
+
+def test_a_speed_beyond_the_grid_leaves_the_run_to_the_step_by_step_path() -> None:
+    # One non-cooperative intruder at 80 m/s: the contact reach outgrows the grid, which
+    # the compiled step finds after the selection; it declines, then stops trying.
+    spec = _circle(60, 40)
+    goals = spec.goals.copy()
+    goals[0] = np.nan
+    fixed = np.zeros_like(spec.positions)
+    fixed[0] = (80.0, 0.0)
+    coop = np.ones(spec.n, dtype=bool)
+    coop[0] = False
+    fast_spec = dataclasses.replace(spec, goals=goals, preferred_velocities=fixed, cooperative=coop)
+    step = _compiled(fast_spec)
+    assert step is not None
+    fast, slow = _both(fast_spec)
+    _assert_same_run(fast, slow)
+    assert fast.extra["phase_s"]["compiled"] == 0.0
