@@ -88,6 +88,22 @@ def build_grid(pos, inv_cell, mask, coords, order, start, spos, scell):
     return occupied
 
 
+@njit
+def grid_serves(pos, cell, coords, order, start, spos, scell, mask, max_occupancy):
+    """Whether a hashed grid of cells of ``cell`` [m] serves these positions, building it
+    into :func:`grid_buffers`' arrays when it can: every cell coordinate an exact integer
+    (|p| / cell under 2^40; it also hashes well, and a NaN or an infinity fails) and at
+    most ``max_occupancy`` agents per occupied cell on average (a crowd goes to the
+    kd-tree). The one rule of :class:`SpatialIndex` and of the simulator's compiled step."""
+    n, d = pos.shape
+    for i in range(n):
+        for a in range(d):
+            if not abs(pos[i, a]) / cell < 2.0**40:
+                return False
+    occupied = build_grid(pos, 1.0 / cell, mask, coords, order, start, spos, scell)
+    return n / max(occupied, 1) <= max_occupancy
+
+
 @njit(inline="always")
 def cell_box(pos, i, reach, inv_cell):
     """The box of cells that can hold a point within ``reach`` [m] of agent i: its lowest
@@ -271,13 +287,9 @@ class SpatialIndex:
         self._tree: cKDTree | None = None
         self.grid = False
         if n >= GRID_MIN_AGENTS and math.isfinite(self.cell) and self.cell > 0.0:
-            span = np.abs(self.positions).max() / self.cell
-            if span < 2.0**40:  # cell coordinates stay exact integers (and hash well)
-                grid = grid_buffers(n)
-                self.coords, self.order, self.start, self.spos, self.scell, self.mask = grid
-                occupied = build_grid(self.positions, 1.0 / self.cell, self.mask, self.coords,
-                                      self.order, self.start, self.spos, self.scell)  # fmt: skip
-                self.grid = n / max(occupied, 1) <= GRID_MAX_OCCUPANCY
+            grid = grid_buffers(n)
+            self.coords, self.order, self.start, self.spos, self.scell, self.mask = grid
+            self.grid = grid_serves(self.positions, self.cell, *grid, GRID_MAX_OCCUPANCY)
 
     @classmethod
     def of_grid(cls, positions: Array, cell: float, grid: tuple[Any, ...]) -> SpatialIndex:

@@ -8,7 +8,7 @@ import numpy as np
 
 from .._jit import njit, prange
 from .._kernels import select_batch, select_batch_parallel
-from ..neighbors import _bucket, build_grid, cell_box, grid_knn, grid_knn_parallel, in_cell
+from ..neighbors import _bucket, cell_box, grid_knn, grid_knn_parallel, grid_serves, in_cell
 from ..steering import _toward, _turn_right, _update_blocked
 
 
@@ -255,8 +255,8 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     the composition of the step's kernels in the simulator's order, each the one the
     step-by-step path calls (:func:`solver.sim.engine.simulate` says which):
 
-    1. the hashed grid of the positions (:func:`solver.neighbors.build_grid`, with
-       :class:`~solver.neighbors.SpatialIndex`'s rule for when a grid serves);
+    1. the hashed grid of the positions, where one serves
+       (:func:`solver.neighbors.grid_serves`, :class:`~solver.neighbors.SpatialIndex`'s rule);
     2. the nearest neighbours (:func:`solver.neighbors.grid_knn`);
     3. the preferred velocities: toward the goals (:func:`solver.steering._toward`), the
        right-hand turn (:func:`solver.steering._turn_right`, agents at their goals
@@ -278,6 +278,7 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     (target, pref_speed, has_goal, fixed, tol, bias, bias_reach, blocked, smooth, noise,
      cur, last) = steer  # fmt: skip
     coords, order, start, spos, scell, mask, cell, max_occupancy = grid
+    inv_cell = 1.0 / cell
     nd, idx, d2 = nbrs
     (method, radius, speed, margin, prio, coop, resp, obs_pos, obs_radius, obs_valid, limits,
      tau, obstacle_tau, dt_sel, accel, weights, x_start, x_rows, X, chain_opt, tasks, block,
@@ -285,14 +286,8 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     radii, rmax, dt, tol_c, contact_max, best, counts = contact
     n, d = pos.shape
     far = 0.0 * nd
-    # 1. The grid (SpatialIndex: cell coordinates stay exact integers, cells not crowded).
-    for i in range(n):
-        for a in range(d):
-            if not abs(pos[i, a]) / cell < 2.0**40:
-                return STEP_CROWDED, far, 0, 0, far, False
-    inv_cell = 1.0 / cell
-    occupied = build_grid(pos, inv_cell, mask, coords, order, start, spos, scell)
-    if n / max(occupied, 1) > max_occupancy:
+    # 1. The grid, where it serves (SpatialIndex's rule).
+    if not grid_serves(pos, cell, coords, order, start, spos, scell, mask, max_occupancy):
         return STEP_CROWDED, far, 0, 0, far, False
     # 2. The neighbours.
     if par:
