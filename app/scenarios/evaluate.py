@@ -312,6 +312,10 @@ def _stop_pool(pool: ProcessPoolExecutor, pending: set[Future[Any]]) -> None:
             proc.terminate()
 
 
+#: How long ``--dask`` waits for its scheduler before the run fails with a clear error [s].
+DASK_CONNECT_TIMEOUT_S = 10.0
+
+
 def _execute_dask(
     chunks: list[list[Run]],
     address: str,
@@ -323,7 +327,7 @@ def _execute_dask(
     from distributed import Client, as_completed
 
     try:
-        client = Client(address, timeout=10)
+        client = Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
     except OSError as exc:
         raise ScenarioError(f"--dask: cannot reach the scheduler at {address}: {exc}") from None
     try:

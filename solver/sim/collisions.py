@@ -218,15 +218,19 @@ class ContactTracker:
         if n == 0:
             self._sampled = _join([])
             return _join([]), best
-        vmax = max_norm(vel)
         rmax = self._rmax
         if n >= 2:
-            # Any pair that can touch during the step starts within this distance.
-            k, s, best = self._agent_contacts(pos, vel, dt, contact_reach(rmax, vmax, dt), index,
-                                              scanned)  # fmt: skip
+            if scanned is not None and not (scanned[0] or scanned[1]):
+                # The compiled step's scan found no pair within contact distance.
+                k, s, best = _NO_KEYS, _NO_KEYS, scanned[2]
+            else:
+                # Any pair that can touch during the step starts within this distance.
+                reach = contact_reach(rmax, max_norm(vel), dt)
+                k, s, best = self._agent_contacts(pos, vel, dt, reach, index, scanned)
             keys.append(k)
             sampled.append(s)
         if self.obs_tree is not None:
+            vmax = max_norm(vel)
             reach = rmax + float(self.obstacle_radii.max()) + vmax * dt + 1e-9
             lists = self.obs_tree.query_ball_point(pos, reach)
             ai = np.repeat(np.arange(n), [len(x) for x in lists])

@@ -234,8 +234,12 @@ class CompiledStep:
                         np.empty((n, 2), dtype=np.int64))  # fmt: skip
         self.goal_pref = np.empty((n, d))
         self.unserved = 0  # steps in a row declined after the selection
-        self._split: tuple[int, int] | None = None
-        self._sel: tuple[Any, ...] = ()
+        # The threads' share of the work, read once: numba's thread count as the run
+        # starts (reading it costs microseconds a step; any count gives the same answers).
+        self.split = work_split(n)
+        sel = selector.step_args(J, *self.split)
+        assert sel is not None  # of() checked
+        self._sel = sel
 
     @classmethod
     def of(cls, spec: SwarmSpec, selector: SwarmSelector | None, tracker: ContactTracker,
@@ -259,15 +263,11 @@ class CompiledStep:
              status_totals: NDArray[np.int64]) -> tuple[Any, ...] | None:  # fmt: skip
         """One step: (new velocities, new positions, preferred velocities, statuses,
         nearest-neighbour ratio, the contact scan's totals, every goal reached, the index
-        of ``pos`` the kernel built), or None when the step-by-step path must take it
-        (nothing has changed)."""
+        of ``pos`` the kernel built, or None when the scan found no pair in contact), or
+        None when the step-by-step path must take it (nothing has changed)."""
         n, d = self.n, self.d
         if self.unserved >= self.GIVE_UP:
             return None
-        split = work_split(n)
-        if split != self._split:
-            self._split = split
-            self._sel = self.selector.step_args(self.J, *split)  # type: ignore[assignment]
         steer = (*self.goals, blocked, self.smooth, self.no_noise if noise is None else noise,
                  *self.waypoints)  # fmt: skip
         out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
@@ -276,14 +276,15 @@ class CompiledStep:
         code, nearest, hits, ends, smallest, done = swarm_step(
             pos, vel, steer, (*self.grid, self.cell, GRID_MAX_OCCUPANCY),
             (self.cell, self.idx, self.d2), self._sel, self.contact, out, self.goal_pref, pref,
-            new_v, moved, path, status_totals, split[0] > 1,
+            new_v, moved, path, status_totals, self.split[0] > 1,
         )  # fmt: skip
         if code != STEP_DONE:
             self.unserved = self.unserved + 1 if code == STEP_UNSERVED else 0
             return None
         self.unserved = 0
-        return (new_v, moved, pref, out.status, nearest, (hits, ends, smallest), done,
-                SpatialIndex.of_grid(pos, self.cell, self.grid))  # fmt: skip
+        # The tracker reads the grid only for the keys of pairs in contact.
+        index = SpatialIndex.of_grid(pos, self.cell, self.grid) if hits or ends else None
+        return (new_v, moved, pref, out.status, nearest, (hits, ends, smallest), done, index)
 
 
 def simulate(
@@ -391,7 +392,8 @@ def simulate(
             new_v, moved, pref, status, nearest, scanned, done, grid = fast
             tracker.step(pos, new_v, spec.dt, step * spec.dt, nearest, grid, scanned)
             vel, pos = new_v, moved
-            phase[3:5] += (time.perf_counter() - t_tried, t_tried - t0)
+            phase[3] += time.perf_counter() - t_tried
+            phase[4] += t_tried - t0
             done = any_goal and done
         else:
             # The noise and a declined compiled attempt count as "other".

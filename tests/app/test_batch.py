@@ -162,7 +162,10 @@ def test_dask_cluster_matches_local_run(tmp_path):
     assert remote["success_rate"] == local["success_rate"]
 
 
-def test_unreachable_dask_scheduler_is_a_clear_error(tmp_path):
+def test_unreachable_dask_scheduler_is_a_clear_error(tmp_path, monkeypatch):
+    import app.scenarios.evaluate as ev
+
+    monkeypatch.setattr(ev, "DASK_CONNECT_TIMEOUT_S", 1.0)  # the same error, sooner
     src = write(tmp_path, SMALL)
     with pytest.raises(ScenarioError, match="--dask"):
         evaluate(src, tmp_path / "x", dask="tcp://127.0.0.1:9", plots=False)
