@@ -29,8 +29,11 @@ from ._jit import NUMBA_AVAILABLE, njit, prange
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
 
-#: Mean agents per occupied cell above which the kd-tree is faster than the grid.
-GRID_MAX_OCCUPANCY = 24.0
+#: Mean agents per occupied cell above which the kd-tree is faster than the grid: about
+#: 90-100 in 2D and 100-150 in 3D for the neighbour query alone (build and query; one
+#: thread, 800 and 4,000 agents, ``benchmarks/grid_crossover.py``), and a step the grid
+#: serves is also one compiled call in the simulator.
+GRID_MAX_OCCUPANCY = 100.0
 #: A reach of more cells than this (per side) goes to the kd-tree.
 GRID_MAX_RINGS = 2
 #: Below this many agents the grid's fixed cost is not worth it.

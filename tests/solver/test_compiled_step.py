@@ -76,11 +76,11 @@ def _compiled(s: SwarmSpec) -> CompiledStep | None:
 
 
 def test_a_crowd_the_grid_does_not_serve_goes_step_by_step() -> None:
-    # 200 agents packed into a few cells of 15 m (the neighbour distance): the kd-tree's
-    # case. The compiled step declines each step, changing nothing, and the step-by-step
-    # path takes it.
+    # 200 agents packed into one cell of 15 m (the neighbour distance; more than
+    # GRID_MAX_OCCUPANCY): the kd-tree's case. The compiled step declines such a step,
+    # changing nothing, and the step-by-step path takes it.
     rng = np.random.default_rng(3)
-    P = rng.uniform(-12.0, 12.0, (200, 2))
+    P = rng.uniform(0.5, 3.5, (200, 2))
     spec = dataclasses.replace(_circle(200, 20), positions=P, goals=-P, velocities=np.zeros_like(P))
     step = _compiled(spec)
     assert step is not None
@@ -88,7 +88,8 @@ def test_a_crowd_the_grid_does_not_serve_goes_step_by_step() -> None:
     assert step.step(P, np.zeros_like(P), None, blocked, path, totals) is None
     assert not blocked.any() and not path.any() and not totals.any()
     fast, slow = _both(spec)
-    assert fast.extra["phase_s"]["compiled"] == 0.0
+    # The first steps went step by step (as the crowd spreads, the grid serves it).
+    assert fast.extra["phase_s"]["index"] > 0.0
     _assert_same_run(fast, slow)
 
 
