@@ -29,11 +29,14 @@ from ._jit import NUMBA_AVAILABLE, njit, prange
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
 
-#: Mean agents per occupied cell above which the kd-tree is faster than the grid: about
-#: 90-100 in 2D and 100-150 in 3D for the neighbour query alone (build and query; one
-#: thread, 800 and 4,000 agents, ``benchmarks/grid_crossover.py``), and a step the grid
-#: serves is also one compiled call in the simulator.
-GRID_MAX_OCCUPANCY = 100.0
+#: The crowding above which a step goes to the kd-tree, as the agents see it: the mean
+#: over agents of the number of agents in their own bucket (a cell, or the few a bucket
+#: shares). What a grid query costs grows with it, and in an uneven crowd it is well
+#: above the mean per cell. Below it the grid answers faster, the neighbour query and
+#: the whole simulator step, which the grid makes one compiled call, on uniform and on
+#: Gaussian crowds (``benchmarks/grid_crossover.py``,
+#: ``benchmarks/results/grid_crossover.md``).
+GRID_MAX_OCCUPANCY = 80.0
 #: A reach of more cells than this (per side) goes to the kd-tree.
 GRID_MAX_RINGS = 2
 #: Below this many agents the grid's fixed cost is not worth it.
@@ -96,15 +99,20 @@ def grid_serves(pos, cell, coords, order, start, spos, scell, mask, max_occupanc
     """Whether a hashed grid of cells of ``cell`` [m] serves these positions, building it
     into :func:`grid_buffers`' arrays when it can: every cell coordinate an exact integer
     (|p| / cell under 2^40; it also hashes well, and a NaN or an infinity fails) and at
-    most ``max_occupancy`` agents per occupied cell on average (a crowd goes to the
-    kd-tree). The one rule of :class:`SpatialIndex` and of the simulator's compiled step."""
+    most ``max_occupancy`` agents in an agent's own bucket, averaged over the agents (a
+    crowd goes to the kd-tree; ``GRID_MAX_OCCUPANCY``). The one rule of
+    :class:`SpatialIndex` and of the simulator's compiled step."""
     n, d = pos.shape
     for i in range(n):
         for a in range(d):
             if not abs(pos[i, a]) / cell < 2.0**40:
                 return False
-    occupied = build_grid(pos, 1.0 / cell, mask, coords, order, start, spos, scell)
-    return n / max(occupied, 1) <= max_occupancy
+    build_grid(pos, 1.0 / cell, mask, coords, order, start, spos, scell)
+    seen = 0.0  # sum over agents of their bucket's count
+    for b in range(mask + 1):
+        c = start[b + 1] - start[b]
+        seen += c * c
+    return bool(seen <= max_occupancy * n)
 
 
 @njit(inline="always")

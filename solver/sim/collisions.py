@@ -219,18 +219,20 @@ class ContactTracker:
             self._sampled = _join([])
             return _join([]), best
         rmax = self._rmax
+        vmax = -1.0  # the fastest speed, taken when needed
         if n >= 2:
             if scanned is not None and not (scanned[0] or scanned[1]):
                 # The compiled step's scan found no pair within contact distance.
                 k, s, best = _NO_KEYS, _NO_KEYS, scanned[2]
             else:
                 # Any pair that can touch during the step starts within this distance.
-                reach = contact_reach(rmax, max_norm(vel), dt)
+                vmax = max_norm(vel)
+                reach = contact_reach(rmax, vmax, dt)
                 k, s, best = self._agent_contacts(pos, vel, dt, reach, index, scanned)
             keys.append(k)
             sampled.append(s)
         if self.obs_tree is not None:
-            vmax = max_norm(vel)
+            vmax = max_norm(vel) if vmax < 0.0 else vmax
             reach = rmax + float(self.obstacle_radii.max()) + vmax * dt + 1e-9
             lists = self.obs_tree.query_ball_point(pos, reach)
             ai = np.repeat(np.arange(n), [len(x) for x in lists])
@@ -277,7 +279,8 @@ class ContactTracker:
         start of the step (known to the caller from its neighbour search); pairs that can
         touch within the step are checked continuously. ``index``: the step's
         :class:`~solver.neighbors.SpatialIndex` of ``pos`` (reused, not rebuilt);
-        ``scanned``: its grid scan of this motion, already done (the compiled step's).
+        ``scanned``: its grid scan of this motion, already done (the compiled step's,
+        which hands over no index when the scan found no pair in contact).
         """
         keys, best = self._contacts(pos, vel, dt, index, scanned)
         self.last_ratio = min(nearest, best)

@@ -88,8 +88,8 @@ def test_a_crowd_the_grid_does_not_serve_goes_step_by_step() -> None:
     assert step.step(P, np.zeros_like(P), None, blocked, path, totals) is None
     assert not blocked.any() and not path.any() and not totals.any()
     fast, slow = _both(spec)
-    # The first steps went step by step (as the crowd spreads, the grid serves it).
-    assert fast.extra["phase_s"]["index"] > 0.0
+    # The first steps went step by step; as the crowd spread, the grid served it.
+    assert fast.extra["phase_s"]["index"] > 0.0 and fast.extra["phase_s"]["compiled"] > 0.0
     _assert_same_run(fast, slow)
 
 

@@ -54,10 +54,22 @@ def test_equal_distances_are_ordered_by_index():
 
 def test_crowded_cells_use_the_kd_tree_with_the_same_answer():
     rng = np.random.default_rng(1)
-    P = rng.uniform(0, 10, (500, 2))  # all in a few cells of 50 m
+    P = rng.uniform(0, 10, (500, 2))  # all in one cell of 50 m
     index = SpatialIndex(P, 50.0)
     assert not index.grid
     assert np.array_equal(index.neighbors(50.0, 10), tree_neighbors(P, 50.0, 10))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_crowd_below_the_occupancy_bound_stays_on_the_grid(dim):
+    # About 40 agents per cell of 15 m (4 x 4 cells in 2D, 3 x 3 x 3 in 3D): crowded,
+    # under GRID_MAX_OCCUPANCY, so the grid answers, with the brute force's answer.
+    rng = np.random.default_rng(dim)
+    cells = 16 if dim == 2 else 27
+    P = rng.uniform(0, 60.0 if dim == 2 else 45.0, (40 * cells, dim))
+    index = SpatialIndex(P, 15.0)
+    assert index.grid
+    assert np.array_equal(index.neighbors(15.0, 10), tree_neighbors(P, 15.0, 10))
     # Infinite distance (the reference tests): the kd-tree, every other agent.
     assert np.array_equal(SpatialIndex(P[:40], np.inf).neighbors(np.inf, 39),
                           tree_neighbors(P[:40], np.inf, 39))  # fmt: skip
