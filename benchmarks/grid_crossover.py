@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 import solver.neighbors as nb
 import solver.sim.engine as engine
 from app.scenarios.format import to_spec
+from benchmarks.swarm_kernels import _median_us
 from solver.sim.engine import simulate
 from solver.sim.generators import circle, sphere
 
@@ -56,16 +57,6 @@ def _by_grid(P: np.ndarray, grid: tuple, idx: np.ndarray, d2: np.ndarray) -> Non
 def _by_tree(P: np.ndarray, idx: np.ndarray) -> None:
     _, found = cKDTree(P).query(P, k=J + 1, distance_upper_bound=CELL)
     nb._compact(np.asarray(found, dtype=np.int64), len(P), idx)
-
-
-def _median_s(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def _occupancies(P: np.ndarray) -> tuple[float, float]:
@@ -113,13 +104,13 @@ def main() -> None:
         grid = nb.grid_buffers(n)
         idx = np.empty((n, J), dtype=np.int64)
         d2 = np.empty((n, J))
-        g = _median_s(partial(_by_grid, P, grid, idx, d2), args.repeats)
-        k = _median_s(partial(_by_tree, P, idx), args.repeats)
+        g = _median_us(partial(_by_grid, P, grid, idx, d2), args.repeats)
+        k = _median_us(partial(_by_tree, P, idx), args.repeats)
         mean, seen = _occupancies(P)
         step_grid = _step_us(P, args.steps, np.inf)
         step_tree = _step_us(P, args.steps, 0.0)
         rows.append({"dim": dim, "crowd": kind, "agents": n, "occupancy": mean, "seen": seen,
-                     "grid_us": g * 1e6, "kdtree_us": k * 1e6, "ratio": g / k,
+                     "grid_us": g, "kdtree_us": k, "ratio": g / k,
                      "step_grid_us": step_grid, "step_kdtree_us": step_tree,
                      "step_ratio": step_grid / step_tree})  # fmt: skip
         print(rows[-1])
