@@ -58,6 +58,9 @@ def test_crowded_cells_use_the_kd_tree_with_the_same_answer():
     index = SpatialIndex(P, 50.0)
     assert not index.grid
     assert np.array_equal(index.neighbors(50.0, 10), tree_neighbors(P, 50.0, 10))
+    # Infinite distance (the reference tests): the kd-tree, every other agent.
+    assert np.array_equal(SpatialIndex(P[:40], np.inf).neighbors(np.inf, 39),
+                          tree_neighbors(P[:40], np.inf, 39))  # fmt: skip
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -70,9 +73,6 @@ def test_a_crowd_below_the_occupancy_bound_stays_on_the_grid(dim):
     index = SpatialIndex(P, 15.0)
     assert index.grid
     assert np.array_equal(index.neighbors(15.0, 10), tree_neighbors(P, 15.0, 10))
-    # Infinite distance (the reference tests): the kd-tree, every other agent.
-    assert np.array_equal(SpatialIndex(P[:40], np.inf).neighbors(np.inf, 39),
-                          tree_neighbors(P[:40], np.inf, 39))  # fmt: skip
 
 
 def test_coincident_agents_are_neighbours_not_themselves():
