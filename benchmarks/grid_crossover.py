@@ -2,8 +2,8 @@
 
 ``solver.neighbors.GRID_MAX_OCCUPANCY`` is the crowding (the agents in an agent's own
 bucket, averaged over the agents) above which :class:`solver.neighbors.SpatialIndex`
-(and so the simulator's compiled step) hands a step to scipy's cKDTree. Two measures, cells of 15 m (RVO2's neighbour
-distance), 10 neighbours, one numba thread:
+(and so the simulator's compiled step) hands a step to scipy's cKDTree. Two measures,
+cells of 15 m (RVO2's neighbour distance), 10 neighbours, one numba thread:
 
 * the neighbour query alone: the grid (build and query, :func:`solver.neighbors.grid_serves`
   and ``grid_knn``) against the kd-tree (build and query, as the step-by-step path does),

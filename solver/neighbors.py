@@ -62,7 +62,8 @@ def build_grid(pos, inv_cell, mask, coords, order, start, spos, scell):
     """Fill the hashed grid: ``coords`` (n, 3) cell coordinates per agent, ``start``
     (T + 1,) bucket offsets into ``order`` (n,), agents of one bucket by index, and in
     that order ``spos`` (n, 3) the positions and ``scell`` (n, 3) the cells (a query
-    reads them contiguously). Returns the number of occupied buckets."""
+    reads them contiguously). Returns the sum over buckets of their count squared (the
+    sum over agents of their own bucket's count: :func:`grid_serves`' crowding)."""
     n, d = pos.shape
     T = mask + 1
     for b in range(T + 1):
@@ -77,10 +78,10 @@ def build_grid(pos, inv_cell, mask, coords, order, start, spos, scell):
         coords[i, 1] = cy
         coords[i, 2] = cz
         start[_bucket(cx, cy, cz, mask) + 1] += 1
-    occupied = 0
+    crowding = 0
     for b in range(T):
-        if start[b + 1] > 0:
-            occupied += 1
+        c = start[b + 1]
+        crowding += c * c
         start[b + 1] += start[b]
     fill = start[:T].copy()
     for i in range(n):
@@ -91,7 +92,7 @@ def build_grid(pos, inv_cell, mask, coords, order, start, spos, scell):
             spos[q, a] = pos[i, a] if a < d else 0.0
             scell[q, a] = coords[i, a]
         fill[b] += 1
-    return occupied
+    return crowding
 
 
 @njit
@@ -107,12 +108,8 @@ def grid_serves(pos, cell, coords, order, start, spos, scell, mask, max_occupanc
         for a in range(d):
             if not abs(pos[i, a]) / cell < 2.0**40:
                 return False
-    build_grid(pos, 1.0 / cell, mask, coords, order, start, spos, scell)
-    seen = 0.0  # sum over agents of their bucket's count
-    for b in range(mask + 1):
-        c = start[b + 1] - start[b]
-        seen += c * c
-    return bool(seen <= max_occupancy * n)
+    crowding = build_grid(pos, 1.0 / cell, mask, coords, order, start, spos, scell)
+    return bool(crowding <= max_occupancy * n)
 
 
 @njit(inline="always")

@@ -214,7 +214,6 @@ class CompiledStep:
         n, d = spec.n, spec.dim
         opts = spec.options
         self.n, self.d, self.J = n, d, J
-        self.selector = selector
         self.cell = float(opts.neighbor_distance)
         self.grid = grid_buffers(n)
         no_wp = np.zeros(0, dtype=np.int64)
