@@ -200,37 +200,55 @@ def _grid_knn(pos, coords, order, start, spos, scell, mask, inv_cell, r, out, ou
 
 @njit(inline="always")
 def _grid_knn_d(pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2, d):
-    n = pos.shape[0]
+    for t in prange(pos.shape[0]):
+        # In bucket order: agents near in the loop are near in memory.
+        knn_one(order[t], pos, coords, order, start, spos, scell, mask, inv_cell, r, out,
+                out_d2, d)  # fmt: skip
+
+
+@njit(inline="always")
+def knn_one(i, pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2, d):
+    """Agent i's row of :func:`grid_knn` (``d`` the dimension, a constant)."""
     J = out.shape[1]
     r2 = r * r
     cell = 1.0 / inv_cell
-    for t in prange(n):
-        i = order[t]  # in bucket order: agents near in the loop are near in memory
-        row = out[i]
-        rd = out_d2[i]
-        px = pos[i, 0]
-        py = pos[i, 1]
-        pz = pos[i, 2] if d == 3 else 0.0
-        ox = coords[i, 0]
-        oy = coords[i, 1]
-        oz = coords[i, 2]
-        # The agent's own cell first: in a crowd its row fills there. Cells of the box
-        # further than the row's worst (while not full: than r) are skipped.
-        c, worst = _knn_cell(i, ox, oy, oz, px, py, pz, order, start, spos, scell, mask, r2,
-                             row, rd, 0, r2)  # fmt: skip
-        lx, ly, lz, wx, wy, wz = cell_box(pos, i, r, inv_cell)
-        for cx in range(lx, lx + wx):
-            for cy in range(ly, ly + wy):
-                for cz in range(lz, lz + wz):
-                    if cx == ox and cy == oy and cz == oz:
-                        continue
-                    if _cell_gap2(px, py, pz, cx, cy, cz, cell, d) > worst:
-                        continue
-                    c, worst = _knn_cell(i, cx, cy, cz, px, py, pz, order, start, spos, scell,
-                                         mask, r2, row, rd, c, worst)  # fmt: skip
-        for k in range(c, J):
-            row[k] = -1
-            rd[k] = math.inf
+    row = out[i]
+    rd = out_d2[i]
+    px = pos[i, 0]
+    py = pos[i, 1]
+    pz = pos[i, 2] if d == 3 else 0.0
+    ox = coords[i, 0]
+    oy = coords[i, 1]
+    oz = coords[i, 2]
+    # The agent's own cell first: in a crowd its row fills there. Cells of the box
+    # further than the row's worst (while not full: than r) are skipped.
+    c, worst = _knn_cell(i, ox, oy, oz, px, py, pz, order, start, spos, scell, mask, r2, row,
+                         rd, 0, r2)  # fmt: skip
+    lx, ly, lz, wx, wy, wz = cell_box(pos, i, r, inv_cell)
+    for cx in range(lx, lx + wx):
+        for cy in range(ly, ly + wy):
+            for cz in range(lz, lz + wz):
+                if cx == ox and cy == oy and cz == oz:
+                    continue
+                if _cell_gap2(px, py, pz, cx, cy, cz, cell, d) > worst:
+                    continue
+                c, worst = _knn_cell(i, cx, cy, cz, px, py, pz, order, start, spos, scell, mask,
+                                     r2, row, rd, c, worst)  # fmt: skip
+    for k in range(c, J):
+        row[k] = -1
+        rd[k] = math.inf
+
+
+@njit
+def grid_knn_range(lo, hi, pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2):
+    """:func:`grid_knn`'s rows of agents lo..hi - 1 only, in index order (the rows one
+    thread of :func:`solver.sim._kernels.swarm_step` goes on to use)."""
+    if pos.shape[1] == 2:
+        for i in range(lo, hi):
+            knn_one(i, pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2, 2)
+    else:
+        for i in range(lo, hi):
+            knn_one(i, pos, coords, order, start, spos, scell, mask, inv_cell, r, out, out_d2, 3)
 
 
 #: The same kernel on one thread and over all of numba's threads (one answer).

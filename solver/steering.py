@@ -62,22 +62,28 @@ def toward(
 
 @njit
 def _toward(target, pos, speed, has_goal, fixed, out):  # type: ignore[no-untyped-def]
-    n, d = pos.shape
-    for i in range(n):
-        if not has_goal[i]:
-            for a in range(d):
-                out[i, a] = fixed[i, a]
-            continue
-        dist2 = 0.0
+    for i in range(pos.shape[0]):
+        toward_one(i, target, pos, speed, has_goal, fixed, out)
+
+
+@njit(inline="always")
+def toward_one(i, target, pos, speed, has_goal, fixed, out):  # type: ignore[no-untyped-def]
+    """Row i of :func:`toward`, into ``out``."""
+    d = pos.shape[1]
+    if not has_goal[i]:
         for a in range(d):
-            g = target[i, a] - pos[i, a]
-            out[i, a] = g
-            dist2 += g * g
-        dist = math.sqrt(dist2)
-        if dist > speed[i]:
-            scale = speed[i] / dist
-            for a in range(d):
-                out[i, a] *= scale
+            out[i, a] = fixed[i, a]
+        return
+    dist2 = 0.0
+    for a in range(d):
+        g = target[i, a] - pos[i, a]
+        out[i, a] = g
+        dist2 += g * g
+    dist = math.sqrt(dist2)
+    if dist > speed[i]:
+        scale = speed[i] / dist
+        for a in range(d):
+            out[i, a] *= scale
 
 
 def turn_angle(base: float, blocked: Array) -> Array:
@@ -152,33 +158,39 @@ def turn_right(
 @njit
 def _turn_right(pref, pos, idx, angle, reach, parked):  # type: ignore[no-untyped-def]
     """In place; compiled, since the simulator calls it every step for every agent."""
-    n, J = idx.shape
+    for i in range(idx.shape[0]):
+        turn_one(i, pref, pos, idx, angle[i], reach, parked)
+
+
+@njit(inline="always")
+def turn_one(i, pref, pos, idx, angle, reach, parked):  # type: ignore[no-untyped-def]
+    """Row i of :func:`turn_right` in place, turned by ``angle`` [rad] (agent i's)."""
+    J = idx.shape[1]
     d = pos.shape[1]
     r2 = reach * reach
-    for i in range(n):
-        hit = False
-        for j in range(J):
-            k = idx[i, j]
-            if k < 0:
-                break
-            if parked[k]:
-                continue
-            dot = 0.0
-            dist2 = 0.0
-            for a in range(d):
-                rel = pos[k, a] - pos[i, a]
-                dot += rel * pref[i, a]
-                dist2 += rel * rel
-            if dot > 0.0 and dist2 < r2:
-                hit = True
-                break
-        if hit:
-            c = math.cos(angle[i])
-            s = math.sin(angle[i])
-            x = pref[i, 0]
-            y = pref[i, 1]
-            pref[i, 0] = c * x + s * y
-            pref[i, 1] = -s * x + c * y
+    hit = False
+    for j in range(J):
+        k = idx[i, j]
+        if k < 0:
+            break
+        if parked[k]:
+            continue
+        dot = 0.0
+        dist2 = 0.0
+        for a in range(d):
+            rel = pos[k, a] - pos[i, a]
+            dot += rel * pref[i, a]
+            dist2 += rel * rel
+        if dot > 0.0 and dist2 < r2:
+            hit = True
+            break
+    if hit:
+        c = math.cos(angle)
+        s = math.sin(angle)
+        x = pref[i, 0]
+        y = pref[i, 1]
+        pref[i, 0] = c * x + s * y
+        pref[i, 1] = -s * x + c * y
 
 
 def warmup() -> None:

@@ -7,20 +7,25 @@ import math
 import numpy as np
 
 from .._jit import njit, prange
-from .._kernels import select_batch, select_batch_parallel
-from ..neighbors import _bucket, cell_box, grid_knn, grid_knn_parallel, grid_serves, in_cell
-from ..steering import _toward, _turn_right, _update_blocked
+from .._kernels import _select_blocks, select_batch
+from ..neighbors import _bucket, cell_box, grid_knn, grid_knn_range, grid_serves, in_cell
+from ..steering import _update_blocked, toward_one, turn_one
 
 
 @njit
 def nearest_ratio(pos, idx, radii):
     """Smallest distance / sum of radii between each agent and its nearest neighbour."""
-    n = idx.shape[0]
+    return _nearest_ratio(pos, idx, radii, 0, idx.shape[0])
+
+
+@njit(inline="always")
+def _nearest_ratio(pos, idx, radii, lo, hi):
+    """:func:`nearest_ratio` over agents lo..hi - 1."""
     d = pos.shape[1]
     best = math.inf
     if idx.shape[1] == 0:
         return best
-    for i in range(n):
+    for i in range(lo, hi):
         k = idx[i, 0]
         if k < 0:
             continue
@@ -239,6 +244,76 @@ def contact_reach(rmax, vmax, dt):
     return 2.0 * rmax + 2.0 * vmax * dt + 1e-9
 
 
+@njit
+def preferred_range(lo, hi, target, pos, pref_speed, has_goal, fixed, goal_pref, pref, bias,
+                    blocked, bias_reach, parked, idx, noise):  # fmt: skip
+    """The preferred velocities of agents lo..hi - 1 (step 3 of :func:`swarm_step`): toward
+    the goals into ``goal_pref`` (:func:`solver.steering.toward_one`), then into ``pref``
+    turned right where one of its neighbours ``idx`` lies ahead (with ``bias`` [rad] not
+    0: by ``bias`` plus up to a right angle as ``blocked`` grows; ``parked`` agents never
+    count as ahead), plus the perturbation ``noise`` (none when it has no rows)."""
+    d = pos.shape[1]
+    turn = 0.5 * math.pi - bias
+    for i in range(lo, hi):
+        toward_one(i, target, pos, pref_speed, has_goal, fixed, goal_pref)
+        for a in range(d):
+            pref[i, a] = goal_pref[i, a]
+        if bias != 0.0:
+            turn_one(i, pref, pos, idx, bias + turn * blocked[i], bias_reach, parked)
+        if noise.shape[0]:
+            for a in range(d):
+                pref[i, a] = pref[i, a] + noise[i, a]
+
+
+@njit(inline="always")
+def _flown(v, pref, coop, all_coop, new_v, lo, hi):
+    """The velocities agents lo..hi - 1 fly into ``new_v``: the selection's ``v``, a
+    non-cooperative agent's preferred velocity; False (at the first) when one of ``v`` is
+    not finite."""
+    d = new_v.shape[1]
+    for i in range(lo, hi):
+        for a in range(d):
+            if not math.isfinite(v[i, a]):
+                return False
+            new_v[i, a] = v[i, a] if all_coop or coop[i] else pref[i, a]
+    return True
+
+
+def _swarm_front(tasks, B, pos, vel, target, pref_speed, has_goal, fixed, bias, bias_reach,
+                 blocked, parked, noise, coords, order, start, spos, scell, mask, inv_cell, nd,
+                 idx, d2, method, radius, speed, margin, prio, coop, resp, obs_pos, obs_radius,
+                 obs_valid, limits, tau, obstacle_tau, dt_sel, accel, weights, x_start, x_rows, X,
+                 chain_opt, all_coop, out, goal_pref, pref, new_v, radii, nearest, flown):  # fmt: skip
+    """Steps 2 to 4 of :func:`swarm_step` in one parallel loop over the selection's tasks
+    (:func:`solver._kernels.select_batch`'s runs of blocks of B agents): each task takes
+    its own agents' neighbours (:func:`solver.neighbors.grid_knn_range`), preferred
+    velocities (:func:`preferred_range`), nearest-neighbour ratio into ``nearest[t]``,
+    selection (its blocks) and flown velocities (``flown[t]``: all finite). Each agent's
+    row of every array is the one the steps taken one after the other write, and a thread
+    keeps its agents' rows from the neighbours to the answers (one parallel loop a step
+    instead of two, which is what two threads gain on at a few hundred agents)."""
+    n = pos.shape[0]
+    blocks = (n + B - 1) // B
+    tasks = max(1, min(tasks, blocks))
+    for t in prange(tasks):
+        c0 = t * blocks // tasks
+        c1 = (t + 1) * blocks // tasks
+        lo = c0 * B
+        hi = min(n, c1 * B)
+        grid_knn_range(lo, hi, pos, coords, order, start, spos, scell, mask, inv_cell, nd, idx,
+                       d2)  # fmt: skip
+        preferred_range(lo, hi, target, pos, pref_speed, has_goal, fixed, goal_pref, pref, bias,
+                        blocked, bias_reach, parked, idx, noise)  # fmt: skip
+        nearest[t] = _nearest_ratio(pos, idx, radii, lo, hi)
+        _select_blocks(c0, c1, B, method, pos, vel, pref, radius, speed, margin, prio, coop,
+                       resp, idx, obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau,
+                       dt_sel, accel, weights, x_start, x_rows, X, chain_opt, out)  # fmt: skip
+        flown[t] = _flown(out.v, pref, coop, all_coop, new_v, lo, hi)
+
+
+swarm_front_parallel = njit(parallel=True)(_swarm_front)
+
+
 #: :func:`swarm_step`'s answers: the step is done; or it changed nothing and the caller
 #: runs the general step instead, declined at once (a crowd the grid does not serve) or
 #: after the selection (an answer that is not finite, a contact reach beyond the grid).
@@ -258,9 +333,10 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     1. the hashed grid of the positions, where one serves
        (:func:`solver.neighbors.grid_serves`, :class:`~solver.neighbors.SpatialIndex`'s rule);
     2. the nearest neighbours (:func:`solver.neighbors.grid_knn`);
-    3. the preferred velocities: toward the goals (:func:`solver.steering._toward`), the
-       right-hand turn (:func:`solver.steering._turn_right`, agents at their goals
-       parked), the perturbation ``noise`` (drawn by the caller);
+    3. the preferred velocities (:func:`preferred_range`): toward the goals
+       (:func:`solver.steering.toward`), the right-hand turn
+       (:func:`solver.steering.turn_right`, agents at their goals parked), the
+       perturbation ``noise`` (drawn by the caller);
     4. the selection (:func:`solver._kernels.select_batch`) into ``out``; a
        non-cooperative agent flies its preferred velocity;
     5. the continuous contact scan of the step's motion
@@ -269,8 +345,8 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
        (:func:`solver.steering._update_blocked`), the status totals of the cooperative
        agents, the motion (:func:`advance`) into ``moved``.
 
-    ``par``: the parallel kernels (over all of numba's threads) in steps 2, 4 and 5, the
-    same answers. Returns (``STEP_DONE``, ``STEP_CROWDED`` or ``STEP_UNSERVED``,
+    ``par``: over all of numba's threads, the same answers: steps 2 to 4 in one parallel
+    loop (:func:`_swarm_front`), step 5 in another. Returns (``STEP_DONE``, ``STEP_CROWDED`` or ``STEP_UNSERVED``,
     nearest-neighbour distance ratio, pairs in contact during the step, at its end, the
     smallest gap ratio, every agent with a goal arrived). When declined, nothing the
     caller keeps between steps (``path``, ``status_totals``, the blocked shares) has
@@ -289,45 +365,38 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     # 1. The grid, where it serves (SpatialIndex's rule).
     if not grid_serves(pos, cell, coords, order, start, spos, scell, mask, max_occupancy):
         return STEP_CROWDED, far, 0, 0, far, False
-    # 2. The neighbours.
+    # 2.-4. The neighbours, the preferred velocities, the selection.
+    parked = np.zeros(n if bias != 0.0 else 0, dtype=np.bool_)
+    if bias != 0.0:
+        at_goals(target, pos, tol, has_goal, cur, last, parked)
     if par:
-        grid_knn_parallel(pos, coords, order, start, spos, scell, mask, inv_cell, nd, idx, d2)
+        T = max(1, min(tasks, (n + max(1, block) - 1) // max(1, block)))
+        near = np.empty(T)
+        flown = np.empty(T, dtype=np.bool_)
+        swarm_front_parallel(tasks, max(1, block), pos, vel, target, pref_speed, has_goal, fixed,
+                             bias, bias_reach, blocked, parked, noise, coords, order, start, spos,
+                             scell, mask, inv_cell, nd, idx, d2, method, radius, speed, margin,
+                             prio, coop, resp, obs_pos, obs_radius, obs_valid, limits, tau,
+                             obstacle_tau, dt_sel, accel, weights, x_start, x_rows, X, chain_opt,
+                             all_coop, out, goal_pref, pref, new_v, radii, near,
+                             flown)  # fmt: skip
+        nearest = math.inf
+        for t in range(T):
+            if not flown[t]:
+                return STEP_UNSERVED, far, 0, 0, far, False
+            if near[t] < nearest:
+                nearest = near[t]
     else:
         grid_knn(pos, coords, order, start, spos, scell, mask, inv_cell, nd, idx, d2)
-    # 3. The preferred velocities.
-    _toward(target, pos, pref_speed, has_goal, fixed, goal_pref)
-    for i in range(n):
-        for a in range(d):
-            pref[i, a] = goal_pref[i, a]
-    if bias != 0.0:
-        parked = np.empty(n, dtype=np.bool_)
-        at_goals(target, pos, tol, has_goal, cur, last, parked)
-        angle = np.empty(n)
-        turn = 0.5 * math.pi - bias
-        for i in range(n):
-            angle[i] = bias + turn * blocked[i]
-        _turn_right(pref, pos, idx, angle, bias_reach, parked)
-    if noise.shape[0]:
-        for i in range(n):
-            for a in range(d):
-                pref[i, a] = pref[i, a] + noise[i, a]
-    # 4. The selection.
-    if par:
-        select_batch_parallel(method, pos, vel, pref, radius, speed, margin, prio, coop, resp,
-                              idx, obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau,
-                              dt_sel, accel, weights, x_start, x_rows, X, chain_opt, out, tasks,
-                              block)  # fmt: skip
-    else:
+        preferred_range(0, n, target, pos, pref_speed, has_goal, fixed, goal_pref, pref, bias,
+                        blocked, bias_reach, parked, idx, noise)  # fmt: skip
         select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, resp, idx,
                      obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt_sel, accel,
                      weights, x_start, x_rows, X, chain_opt, out, tasks, block)  # fmt: skip
-    for i in range(n):
-        for a in range(d):
-            if not math.isfinite(out.v[i, a]):
-                return STEP_UNSERVED, far, 0, 0, far, False
-            new_v[i, a] = out.v[i, a] if all_coop or coop[i] else pref[i, a]
+        if not _flown(out.v, pref, coop, all_coop, new_v, 0, n):
+            return STEP_UNSERVED, far, 0, 0, far, False
+        nearest = nearest_ratio(pos, idx, radii)
     # 5. The contact scan of the motion.
-    nearest = nearest_ratio(pos, idx, radii)
     hits = 0
     ends = 0
     smallest = math.inf

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from app.scenarios.format import to_spec
-from solver.select import swarm_selector
+from solver import neighbors
+from solver._jit import NUMBA_AVAILABLE
+from solver.select import swarm_selector, work_split
 from solver.sim import simulate
 from solver.sim.collisions import ContactTracker
 from solver.sim.engine import CompiledStep, SwarmSpec
@@ -131,3 +133,58 @@ def test_a_speed_beyond_the_grid_leaves_the_run_to_the_step_by_step_path() -> No
     fast, slow = _both(fast_spec)
     _assert_same_run(fast, slow)
     assert fast.extra["phase_s"]["compiled"] == 0.0
+
+
+def _intruder(spec: SwarmSpec) -> SwarmSpec:
+    # Agent 0 non-cooperative at 80 m/s: the contact reach outgrows the grid.
+    goals = spec.goals.copy()
+    goals[0] = np.nan
+    fixed = np.zeros_like(spec.positions)
+    fixed[0] = (80.0, 0.0)
+    coop = np.ones(spec.n, dtype=bool)
+    coop[0] = False
+    return dataclasses.replace(spec, goals=goals, preferred_velocities=fixed, cooperative=coop)
+
+
+def _max_threads() -> int:
+    import numba
+
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+@pytest.mark.skipif(
+    not NUMBA_AVAILABLE or _max_threads() < 2, reason="the parallel step needs two threads"
+)
+@pytest.mark.parametrize(
+    ("spec", "expect"),
+    [
+        (_circle(40, 160), "compiled"),  # the right-hand remedy on
+        # Blocks of 16, 16 and 9 agents, noise, no right-hand remedy.
+        (_circle(41, 120, right_hand_bias=0.0, perturbation=1e-3, seed=5), "compiled"),
+        (dataclasses.replace(_circle(40, 200), cooperative=np.arange(40) % 2 == 0), "contacts"),
+        (to_spec(sphere(agents=60, radius=12.0, max_steps=80)), "compiled"),
+        (_intruder(_circle(60, 40)), "declined"),  # after the selection, every step
+    ],
+    ids=["circle-40", "circle-41-noise", "circle-40-half-cooperative", "sphere-60", "intruder"],
+)
+def test_the_parallel_step_is_the_step_by_step_run(
+    spec: SwarmSpec, expect: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Small swarms on both threads (the parallel loops start at 16 agents here, not at
+    # PARALLEL_MIN_AGENTS): each thread's agents are taken from the neighbours to the
+    # answers in one loop (solver.sim._kernels._swarm_front), the same run bit for bit.
+    import numba
+
+    monkeypatch.setattr(neighbors, "PARALLEL_MIN_AGENTS", 16)
+    was = numba.get_num_threads()
+    numba.set_num_threads(2)
+    try:
+        assert work_split(spec.n)[0] == 2
+        fast, slow = _both(spec)
+    finally:
+        numba.set_num_threads(was)
+    compiled = fast.extra["phase_s"]["compiled"]
+    assert compiled == 0.0 if expect == "declined" else compiled > 0.0
+    if expect == "contacts":
+        assert fast.collisions > 0
+    _assert_same_run(fast, slow)
