@@ -3,7 +3,9 @@
 The kernels in :mod:`solver._kernels` and :mod:`solver._geom_kernels` are written in the
 subset of Python that numba compiles, so the same code runs (slowly) as plain Python
 where numba is missing. ``NUMBA_AVAILABLE`` says which one is in use; ``prange`` is numba's parallel range
-(plain ``range`` without numba) for kernels compiled with ``parallel=True``.
+(plain ``range`` without numba) for kernels compiled with ``parallel=True``. ``cycles()``
+reads a clock inside a kernel (the CPU's cycle counter; its unit is calibrated by the
+caller against ``time.perf_counter``), where ``CYCLE_COUNTER`` says one is available.
 
 Compiled code is cached on disk. numba's cache does not notice when a function that a
 cached kernel calls lives in another file and changes, so the cache directory is keyed
@@ -16,6 +18,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
+import time
 import types
 from collections.abc import Callable
 from pathlib import Path
@@ -66,6 +70,34 @@ try:  # pragma: no cover - exercised implicitly
             return lambda fn: compile_parallel(_renamed(fn, "_parallel"))
         return numba.njit(*args, **kwargs)
 
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        from llvmlite import ir
+        from numba.core import cgutils
+        from numba.core import types as nbtypes
+        from numba.extending import intrinsic
+
+        @intrinsic
+        def _read_cycles(typingctx: Any) -> Any:
+            def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+                fnty = ir.FunctionType(ir.IntType(64), [])
+                fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
+                return builder.call(fn, [])
+
+            return nbtypes.int64(), codegen
+
+        @njit
+        def cycles() -> int:
+            return _read_cycles()  # type: ignore[call-arg, no-any-return]
+
+        CYCLE_COUNTER = True
+    else:  # pragma: no cover - depends on the machine
+        # llvm.readcyclecounter traps in user space on some architectures (AArch64).
+        @njit
+        def cycles() -> int:
+            return 0
+
+        CYCLE_COUNTER = False
+
     def _renamed(fn: Callable[..., Any], suffix: str) -> Callable[..., Any]:
         twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
                                   fn.__defaults__, fn.__closure__)  # fmt: skip
@@ -78,6 +110,10 @@ except ImportError as exc:  # pragma: no cover - depends on the machine
     NUMBA_AVAILABLE = False
     NUMBA_REASON = f"numba not importable ({exc}); kernels run as plain Python"
     prange = range  # type: ignore[misc]
+    CYCLE_COUNTER = True
+
+    def cycles() -> int:
+        return time.perf_counter_ns()
 
     def njit(*args: Any, **kwargs: Any) -> Any:
         if len(args) == 1 and callable(args[0]) and not kwargs:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .._jit import njit, prange
+from .._jit import cycles, njit, prange
 from .._kernels import _select_blocks, select_batch
 from ..neighbors import _bucket, cell_box, grid_knn, grid_knn_range, grid_serves, in_cell
 from ..steering import _update_blocked, toward_one, turn_one
@@ -420,3 +420,71 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     advance(pos, new_v, dt, path, moved)
     return (STEP_DONE, nearest, hits, ends, smallest,
             all_arrived(target, moved, tol, has_goal, cur, last))  # fmt: skip
+
+
+@njit
+def swarm_steps(m_max, stop_on_done, pos, vel, goals, blocked, smooth, noise, waypoints, grid,
+                nbrs, sel, contact, out, goal_pref, pref, path, status_totals, par, pos_out,
+                vel_out, pos_last, nearest, smallest, ticks):  # fmt: skip
+    """Up to ``m_max`` steps of :func:`swarm_step` in one call, each from the state the one
+    before left, while the steps are uneventful: it stops after a step whose contact scan
+    found a pair in contact (its pairs' keys are the caller's to find), after the step in
+    which every agent with a goal arrived (``stop_on_done``), or at a step
+    :func:`swarm_step` declines (which changes nothing, as there).
+
+    ``goals``: :func:`swarm_step`'s steering arguments before the blocked shares;
+    ``noise`` (m_max, n, d) the steps' perturbations (no rows: none); ``waypoints`` the
+    last two. Writes the state after the last step taken into ``pos_out``/``vel_out``
+    and its starting positions into ``pos_last``; per step k taken, the nearest-neighbour
+    ratio ``nearest[k]``, the scan's smallest gap ratio ``smallest[k]`` and its cost
+    ``ticks[k]`` (:func:`solver._jit.cycles`). Returns (steps taken, ``STEP_DONE`` or the
+    code of the step declined, the last step's pairs in contact during it and at its end,
+    every agent with a goal arrived after it, the cycles of the declined attempt)."""
+    target, pref_speed, has_goal, fixed, tol, bias, bias_reach = goals
+    cur, last = waypoints
+    n, d = pos.shape
+    no_noise = np.empty((0, d))
+    bufs_p = (np.empty((n, d)), np.empty((n, d)))
+    bufs_v = (np.empty((n, d)), np.empty((n, d)))
+    p = pos
+    v = vel
+    start = pos
+    taken = 0
+    code = STEP_DONE
+    hits = 0
+    ends = 0
+    done = False
+    t_prev = cycles()
+    for k in range(m_max):
+        noise_k = noise[k] if noise.shape[0] else no_noise
+        steer = (target, pref_speed, has_goal, fixed, tol, bias, bias_reach, blocked, smooth,
+                 noise_k, cur, last)  # fmt: skip
+        moved = bufs_p[k % 2]
+        new_v = bufs_v[k % 2]
+        c, near, h, e, small, arrived = swarm_step(p, v, steer, grid, nbrs, sel, contact, out,
+                                                   goal_pref, pref, new_v, moved, path,
+                                                   status_totals, par)  # fmt: skip
+        if c != STEP_DONE:
+            code = c
+            break
+        t = cycles()
+        ticks[k] = t - t_prev
+        t_prev = t
+        nearest[k] = near
+        smallest[k] = small
+        start = p
+        p = moved
+        v = new_v
+        taken = k + 1
+        hits = h
+        ends = e
+        done = arrived
+        if h or e or (stop_on_done and arrived):
+            break
+    tail = cycles() - t_prev
+    for i in range(n):
+        for a in range(d):
+            pos_out[i, a] = p[i, a]
+            vel_out[i, a] = v[i, a]
+            pos_last[i, a] = start[i, a]
+    return taken, code, hits, ends, done, tail

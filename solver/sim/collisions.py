@@ -306,6 +306,32 @@ class ContactTracker:
                 self.first_collision_time = t0
         return int(new.size)
 
+    @property
+    def quiet(self) -> bool:
+        """Whether a step without pairs in contact needs nothing but its two ratios
+        (:meth:`quiet_steps`): no initial overlap episode is running, and neither circles
+        nor shapes are tracked."""
+        return not self._initial_running.size and self.obs_tree is None and self.shapes is None
+
+    def quiet_steps(self, nearest: Array, smallest: Array) -> list[float]:
+        """:meth:`step` of each of a run of steps whose contact scans (the compiled step's)
+        found no pair in contact, from each step's nearest-neighbour ratio and the scan's
+        smallest gap ratio (``quiet`` must hold); returns each step's ``last_ratio``. The
+        same state as :meth:`step` step by step: nothing is in contact after them."""
+        ratios = []
+        low, apart = self.min_ratio, self.min_ratio_apart
+        for near, best in zip(nearest.tolist(), smallest.tolist(), strict=True):
+            last = min(near, best)
+            low = min(low, last)
+            apart = min(apart, last)
+            ratios.append(last)
+        if ratios:
+            self.last_ratio = ratios[-1]
+            self.min_ratio, self.min_ratio_apart = low, apart
+            self.in_contact = self._sampled = self._sampled_contact = _NO_KEYS
+            self._best_other = np.inf
+        return ratios
+
     def worst_pairs(self, ids: tuple[str, ...] = (), top: int = 5) -> list[dict[str, object]]:
         """The pairs with the most collisions: ids, count, and whether they started overlapping."""
         n = self.n

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import _kernels as K
+from .._jit import CYCLE_COUNTER
 from ..neighbors import (
     GRID_MAX_OCCUPANCY,
     GRID_MAX_RINGS,
@@ -51,6 +52,7 @@ from ._kernels import (
     at_goals,
     nearest_ratio,
     swarm_step,
+    swarm_steps,
 )
 from .collisions import CONTACT_TOL, ContactTracker
 from .sensing import Sensing, SensingConfig
@@ -197,6 +199,10 @@ class StepRecorder(Protocol):
         preferred velocities it started from [m/s] and the status code per agent."""
 
 
+#: Steps at most in one :meth:`CompiledStep.run` call (fewer where one needs Python).
+RUN_AHEAD_STEPS = 64
+
+
 class CompiledStep:
     """A whole step in one compiled call (:func:`solver.sim._kernels.swarm_step`) for a
     swarm whose step needs nothing but the kernels (see :meth:`of`); the buffers it
@@ -205,7 +211,9 @@ class CompiledStep:
     not serve, an answer that is not finite, a contact reach beyond the grid) it leaves
     to that path, having changed nothing. The last two are found after the selection,
     which the step-by-step path then does again: after ``GIVE_UP`` such steps in a row
-    (a run whose speeds outgrow the grid) it leaves the rest of the run to that path."""
+    (a run whose speeds outgrow the grid) it leaves the rest of the run to that path.
+    :meth:`run` takes several steps in one call while nothing between them needs Python
+    (no pair in contact, no arrival): the same steps, without the call's cost per step."""
 
     GIVE_UP = 3
 
@@ -226,6 +234,7 @@ class CompiledStep:
         self.waypoints = (np.zeros(n, dtype=np.int64), no_wp)
         self.smooth = smoothing(spec.dt, spec.block_time)
         self.no_noise = np.zeros((0, d))
+        self.no_noise3 = np.zeros((0, n, d))
         self.idx = np.empty((n, J), dtype=np.int64)
         self.d2 = np.empty((n, J))
         self.contact = (np.ascontiguousarray(spec.radii, dtype=float), tracker._rmax, float(spec.dt),
@@ -285,6 +294,60 @@ class CompiledStep:
         index = SpatialIndex.of_grid(pos, self.cell, self.grid) if hits or ends else None
         return (new_v, moved, pref, out.status, nearest, (hits, ends, smallest), done, index)
 
+    def run(self, pos: Array, vel: Array, noise: Array | None, blocked: Array, path: Array,
+            status_totals: NDArray[np.int64], m_max: int, stop_on_done: bool) -> StepRun:  # fmt: skip
+        """Up to ``m_max`` steps in one call (:func:`solver.sim._kernels.swarm_steps`),
+        while they are uneventful: it stops after a step with a pair in contact, after the
+        step every agent with a goal arrived in (``stop_on_done``), or at a step it
+        declines (which the step-by-step path then takes; nothing has changed for it).
+        ``noise``: (m_max, n, d), the steps' perturbations, or None."""
+        n, d = self.n, self.d
+        out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
+                         np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
+        pos_out, vel_out, start = np.empty((n, d)), np.empty((n, d)), np.empty((n, d))
+        nearest, smallest = np.empty(m_max), np.empty(m_max)
+        ticks = np.zeros(m_max, dtype=np.int64)
+        if self.unserved >= self.GIVE_UP:
+            return StepRun(0, STEP_UNSERVED, pos, vel, start, nearest, smallest, ticks, 0, 0,
+                           False, 0)  # fmt: skip
+        taken, code, hits, ends, done, tail = swarm_steps(
+            m_max, stop_on_done, pos, vel, self.goals, blocked, self.smooth,
+            self.no_noise3 if noise is None else noise, self.waypoints,
+            (*self.grid, self.cell, GRID_MAX_OCCUPANCY), (self.cell, self.idx, self.d2),
+            self._sel, self.contact, out, self.goal_pref, np.empty((n, d)), path, status_totals,
+            self.split[0] > 1, pos_out, vel_out, start, nearest, smallest, ticks,
+        )  # fmt: skip
+        if taken:
+            self.unserved = 0
+        if code != STEP_DONE:
+            self.unserved = self.unserved + 1 if code == STEP_UNSERVED else 0
+        return StepRun(taken, code, pos_out, vel_out, start, nearest[:taken], smallest[:taken],
+                       ticks[:taken], hits, ends, done, tail)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class StepRun:
+    """What :meth:`CompiledStep.run` did: ``taken`` steps (then ``code``: ``STEP_DONE``,
+    or the code of the step it declined); the state after them (``pos``, ``vel``) and the
+    last one's starting positions (``start``); per step its nearest-neighbour ratio, the
+    contact scan's smallest gap ratio and its cycles (:func:`solver._jit.cycles`); the
+    last step's pairs in contact during it and at its end (``hits``, ``ends``: only the
+    last can have any), whether every agent with a goal had arrived after it, and the
+    cycles of the declined attempt (``tail``)."""
+
+    taken: int
+    code: int
+    pos: Array
+    vel: Array
+    start: Array
+    nearest: Array
+    smallest: Array
+    ticks: NDArray[np.int64]
+    hits: int
+    ends: int
+    done: bool
+    tail: int
+
 
 def simulate(
     spec: SwarmSpec,
@@ -301,8 +364,11 @@ def simulate(
         progress: optional callable(step) called after each step.
         recorder: optional; handed the initial state and every step, as simulated.
         compiled_step: take each step in one compiled call where the scenario allows
-            (:class:`CompiledStep`); False: always step by step (the same answers, and
-            each phase timed on its own in ``extra["phase_s"]``).
+            (:class:`CompiledStep`), and without a ``recorder`` runs of up to
+            ``RUN_AHEAD_STEPS`` steps in one call (:meth:`CompiledStep.run`; each step's
+            time in ``step_times_ms`` is its share of the call by its CPU cycles); False:
+            always step by step (the same answers, and each phase timed on its own in
+            ``extra["phase_s"]``).
     """
     # The arrays every kernel reads, in the kernels' types (a float32 or 0/1 array would
     # otherwise be read as given by some and converted by others).
@@ -377,15 +443,85 @@ def simulate(
         makespan = 0.0
     if recorder is not None:
         recorder.begin(pos, vel)
-    for step in range(spec.max_steps):
+    # The perturbations of the steps' preferred velocities, drawn ahead of the steps that
+    # use them (a run of compiled steps takes several at once): whichever path takes each
+    # step, the run's stream is the same.
+    queued = np.zeros((0, n, spec.dim))
+
+    def noise_rows(k: int) -> Array:
+        nonlocal queued
+        if len(queued) < k:
+            more = rng.normal(scale=spec.perturbation, size=(k - len(queued), n, spec.dim))
+            queued = np.concatenate([queued, more])
+        return queued[:k]
+
+    # Runs of compiled steps in one call (CompiledStep.run) where nothing between the
+    # steps needs Python: no recorder, no initial overlap still running.
+    ahead = compiled is not None and recorder is None and CYCLE_COUNTER
+    retry = False  # the step a run declined goes step by step
+    carry = 0.0  # [s] of that declined attempt, counted in that step's time
+    step = 0
+    steps = 0
+    while step < spec.max_steps:
         if makespan is not None and spec.stop_when_arrived:
             break
+        if (ahead and not retry and compiled is not None and tracker.quiet
+                and compiled.unserved < compiled.GIVE_UP):  # fmt: skip
+            m_max = min(RUN_AHEAD_STEPS, spec.max_steps - step)
+            if every:
+                m_max = min(m_max, every - step % every)  # a frame's step ends a run
+            t_run = time.perf_counter()
+            run = compiled.run(pos, vel, noise_rows(m_max) if spec.perturbation else None,
+                               blocked, path, status_totals, m_max,
+                               any_goal and makespan is None)  # fmt: skip
+            t_ran = time.perf_counter()
+            m = run.taken
+            queued = queued[m:]
+            touched = m > 0 and bool(run.hits or run.ends)
+            q = m - 1 if touched else m
+            ratios = tracker.quiet_steps(run.nearest[:q], run.smallest[:q])
+            if touched:
+                # Its pairs' keys come from its grid, as for a single compiled step.
+                index = SpatialIndex.of_grid(run.start, compiled.cell, compiled.grid)
+                tracker.step(run.start, run.vel, spec.dt, (step + q) * spec.dt,
+                             float(run.nearest[q]), index,
+                             (run.hits, run.ends, float(run.smallest[q])))  # fmt: skip
+                ratios.append(tracker.last_ratio)
+            t_tracked = time.perf_counter()
+            # Each step's share of the call by its cycles; the declined attempt's is the
+            # next step's (as for a single compiled step).
+            spent = int(run.ticks.sum()) + run.tail
+            per_cycle = (t_ran - t_run) / spent if spent > 0 else 0.0
+            carry = 0.0 if run.code == STEP_DONE else (run.tail * per_cycle if m else t_ran - t_run)
+            phase[4] += t_ran - t_run - carry
+            phase[5] += carry
+            phase[3] += t_tracked - t_ran
+            tracked = (t_tracked - t_ran) / max(m, 1)
+            if m:
+                pos, vel = run.pos, run.vel
+            for k in range(m):
+                step_ms.append((float(run.ticks[k]) * per_cycle + tracked) * 1e3)
+                trace.append(ratios[k])
+                steps = step + k + 1
+                if k == m - 1:
+                    # Only a run's last step can be a frame's (m_max) or the arrival.
+                    if every and steps % every == 0:
+                        frames.append(pos.copy())
+                        frame_t.append(steps * spec.dt)
+                    if makespan is None and any_goal and run.done:
+                        makespan = steps * spec.dt
+                if progress is not None:
+                    progress(steps)
+            step += m
+            retry = run.code != STEP_DONE
+            continue
+        retrying, retry = retry, False
         t0 = t_step = time.perf_counter()
-        # The perturbation of this step's preferred velocities (drawn whichever path
-        # takes the step: the run's stream is the same).
-        noise = rng.normal(scale=spec.perturbation, size=pos.shape) if spec.perturbation else None
-        fast = None if compiled is None else compiled.step(pos, vel, noise, blocked, path,
-                                                             status_totals)  # fmt: skip
+        noise = noise_rows(1)[0] if spec.perturbation else None
+        queued = queued[1:]
+        fast = None if compiled is None or retrying else compiled.step(
+            pos, vel, noise, blocked, path, status_totals
+        )  # fmt: skip
         t_tried = time.perf_counter()
         if fast is not None:
             new_v, moved, pref, status, nearest, scanned, done, grid = fast
@@ -476,7 +612,8 @@ def simulate(
                 done = any_goal and all_arrived(spec.goals, pos, spec.goal_tolerance, has_goal, cur,
                                                 last_or_none)  # fmt: skip
             status = sel.status
-        step_ms.append((time.perf_counter() - t_step) * 1e3)
+        step_ms.append((time.perf_counter() - t_step + carry) * 1e3)
+        carry = 0.0
         if recorder is not None:
             recorder.step(pos, vel, pref, status)
         trace.append(tracker.last_ratio)
@@ -488,6 +625,7 @@ def simulate(
             makespan = steps * spec.dt
         if progress is not None:
             progress(steps)
+        step += 1
     if every and (not frame_t or frame_t[-1] != steps * spec.dt):
         frames.append(pos.copy())
         frame_t.append(steps * spec.dt)

@@ -13,13 +13,14 @@ from solver import neighbors
 from solver._jit import NUMBA_AVAILABLE
 from solver.select import swarm_selector, work_split
 from solver.sim import simulate
+from solver.sim._kernels import STEP_CROWDED, STEP_DONE
 from solver.sim.collisions import ContactTracker
 from solver.sim.engine import CompiledStep, SwarmSpec
 from solver.sim.generators import circle, sphere
 
 
-def _both(spec: SwarmSpec) -> tuple[object, object]:
-    frames = spec.max_steps  # every step's positions
+def _both(spec: SwarmSpec, frames: int | None = None) -> tuple[object, object]:
+    frames = spec.max_steps if frames is None else frames  # default: every step's positions
     fast = simulate(spec, record_frames=frames)
     slow = simulate(spec, record_frames=frames, compiled_step=False)
     return fast, slow
@@ -28,6 +29,8 @@ def _both(spec: SwarmSpec) -> tuple[object, object]:
 def _assert_same_run(fast, slow) -> None:  # type: ignore[no-untyped-def]
     assert fast.steps == slow.steps
     assert np.array_equal(fast.trajectory, slow.trajectory)
+    assert np.array_equal(fast.frame_times, slow.frame_times)
+    assert fast.step_times_ms.shape == slow.step_times_ms.shape == (fast.steps,)
     assert np.array_equal(fast.separation_trace, slow.separation_trace)
     assert np.array_equal(fast.path_ratio, slow.path_ratio, equal_nan=True)
     assert fast.status_counts == slow.status_counts
@@ -117,24 +120,6 @@ def test_arrays_of_other_types_give_the_same_run() -> None:
     assert fast.status_counts == ref.status_counts
 
 
-def test_a_speed_beyond_the_grid_leaves_the_run_to_the_step_by_step_path() -> None:
-    # One non-cooperative intruder at 80 m/s: the contact reach outgrows the grid, which
-    # the compiled step finds after the selection; it declines, then stops trying.
-    spec = _circle(60, 40)
-    goals = spec.goals.copy()
-    goals[0] = np.nan
-    fixed = np.zeros_like(spec.positions)
-    fixed[0] = (80.0, 0.0)
-    coop = np.ones(spec.n, dtype=bool)
-    coop[0] = False
-    fast_spec = dataclasses.replace(spec, goals=goals, preferred_velocities=fixed, cooperative=coop)
-    step = _compiled(fast_spec)
-    assert step is not None
-    fast, slow = _both(fast_spec)
-    _assert_same_run(fast, slow)
-    assert fast.extra["phase_s"]["compiled"] == 0.0
-
-
 def _intruder(spec: SwarmSpec) -> SwarmSpec:
     # Agent 0 non-cooperative at 80 m/s: the contact reach outgrows the grid.
     goals = spec.goals.copy()
@@ -144,6 +129,17 @@ def _intruder(spec: SwarmSpec) -> SwarmSpec:
     coop = np.ones(spec.n, dtype=bool)
     coop[0] = False
     return dataclasses.replace(spec, goals=goals, preferred_velocities=fixed, cooperative=coop)
+
+
+def test_a_speed_beyond_the_grid_leaves_the_run_to_the_step_by_step_path() -> None:
+    # One non-cooperative intruder at 80 m/s: the contact reach outgrows the grid, which
+    # the compiled step finds after the selection; it declines, then stops trying.
+    fast_spec = _intruder(_circle(60, 40))
+    step = _compiled(fast_spec)
+    assert step is not None
+    fast, slow = _both(fast_spec)
+    _assert_same_run(fast, slow)
+    assert fast.extra["phase_s"]["compiled"] == 0.0
 
 
 def _max_threads() -> int:
@@ -188,3 +184,64 @@ def test_the_parallel_step_is_the_step_by_step_run(
     if expect == "contacts":
         assert fast.collisions > 0
     _assert_same_run(fast, slow)
+
+
+@pytest.mark.parametrize("frames", [0, 7])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        _circle(40, 160, perturbation=1e-3, seed=5),  # right-hand remedy and noise
+        dataclasses.replace(_circle(40, 200), cooperative=np.arange(40) % 2 == 0),  # contacts
+        to_spec(sphere(agents=60, radius=12.0, max_steps=80)),
+        _circle(150, 60),
+    ],
+    ids=["circle-40-noise", "circle-40-half-cooperative", "sphere-60", "circle-150"],
+)
+def test_runs_of_compiled_steps_are_the_step_by_step_run(spec: SwarmSpec, frames: int) -> None:
+    # Without a frame every step, the compiled steps go in runs of several per call
+    # (CompiledStep.run), each run ending at a contact, a frame or the arrival: the noise,
+    # the contact bookkeeping, the separation trace and the progress calls are the same.
+    calls: list[list[int]] = [[], []]
+    fast = simulate(spec, record_frames=frames, progress=calls[0].append)
+    slow = simulate(spec, record_frames=frames, progress=calls[1].append, compiled_step=False)
+    assert calls[0] == calls[1] == list(range(1, fast.steps + 1))
+    if frames == 0:
+        assert fast.trajectory is None and slow.trajectory is None
+    _assert_same_run(fast, slow)
+    assert fast.extra["phase_s"]["compiled"] > 0.0
+    if not spec.cooperative.all():
+        assert fast.collisions > 0
+
+
+def test_a_run_of_compiled_steps_stops_where_one_needs_python() -> None:
+    spec = _circle(40, 200)
+    step = _compiled(spec)
+    assert step is not None
+    pos, vel = spec.positions.astype(float), spec.velocities.astype(float)
+    blocked, path, totals = np.zeros(spec.n), np.zeros(spec.n), np.zeros(4, dtype=np.int64)
+    run = step.run(pos, vel, None, blocked, path, totals, 5, True)
+    assert run.taken == 5 and run.code == STEP_DONE and not (run.hits or run.ends)
+    assert totals.sum() == 5 * spec.n
+    # The same five steps one at a time.
+    p, v = pos, vel
+    blocked2, path2, totals2 = np.zeros(spec.n), np.zeros(spec.n), np.zeros(4, dtype=np.int64)
+    for _ in range(5):
+        one = step.step(p, v, None, blocked2, path2, totals2)
+        assert one is not None
+        v, p = one[0], one[1]
+    assert np.array_equal(p, run.pos) and np.array_equal(v, run.vel)
+    assert np.array_equal(path, path2) and np.array_equal(blocked, blocked2)
+    assert np.array_equal(totals, totals2)
+    # Overlapping agents: the run stops after the first step, whose pairs in contact the
+    # caller's tracker must key.
+    P = np.random.default_rng(3).uniform(0.5, 3.5, (40, 2))
+    touching = step.run(P, np.zeros_like(P), None, blocked, path, totals, 5, True)
+    assert touching.taken == 1 and touching.code == STEP_DONE and touching.hits > 0
+    assert np.array_equal(touching.start, P)
+    # A position the grid cannot hold: declined at once, nothing changed.
+    P[0, 0] = np.nan
+    before = (blocked.copy(), path.copy(), totals.copy())
+    declined = step.run(P, np.zeros_like(P), None, blocked, path, totals, 5, True)
+    assert declined.taken == 0 and declined.code == STEP_CROWDED
+    for a, b in zip(before, (blocked, path, totals), strict=True):
+        assert np.array_equal(a, b)
