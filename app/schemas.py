@@ -15,6 +15,7 @@ from functools import lru_cache
 from typing import Annotated, Any, Literal
 
 import numpy as np
+import orjson
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -441,10 +442,28 @@ def to_domain(req: AvoidRequest) -> tuple[Agent, list[Neighbor], list[Any], Opti
 def to_options(o: OptionsIn) -> Options:
     """Solver options from request options (swarm options carry the neighbour search).
 
-    Most requests repeat the same options: the validated Options are cached by value."""
-    # The fields' values in their declared order (a model's __dict__), without a dump.
-    items = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in o.__dict__.items())
-    return _options(items, isinstance(o, SwarmOptionsIn))
+    Most requests repeat the same options: the validated Options are cached by value,
+    looked up by the JSON of the fields' values in their declared order (a model's
+    ``__dict__``; finite numbers, strings and lists of them, so equal JSON is equal
+    values)."""
+    swarm = isinstance(o, SwarmOptionsIn)
+    try:
+        key = (orjson.dumps(o.__dict__), swarm)
+    except TypeError:  # not JSON (an integer beyond 64 bits): by value alone
+        key = None
+    hit = None if key is None else _BY_JSON.get(key)
+    if hit is None:
+        items = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in o.__dict__.items())
+        hit = _options(items, swarm)
+        if key is not None:
+            if len(_BY_JSON) >= 256:
+                _BY_JSON.clear()
+            _BY_JSON[key] = hit
+    return hit
+
+
+#: :func:`to_options`' lookup: (the fields' JSON, swarm options) -> Options.
+_BY_JSON: dict[tuple[bytes, bool], Options] = {}
 
 
 @lru_cache(maxsize=256)

@@ -309,15 +309,17 @@ def body_table(agent: Agent, neighbors: Sequence[Neighbor], d: int) -> Array:
     nan = math.nan
     top = agent.max_speed
     zero = (0.0,) * d
-    return np.array(
-        [(*agent.position, *(agent.velocity or zero), *agent.preferred_velocity, agent.radius,
-          top, agent.priority, 1.0, nan)]
-        + [(*nb.position, *(nb.velocity or zero), *zero, nb.radius,
-            top if nb.max_speed is None else nb.max_speed, nb.priority,
-            1.0 if nb.cooperative else 0.0,
-            nan if nb.responsibility is None else nb.responsibility) for nb in neighbors],
-        dtype=float,
-    ).reshape(len(neighbors) + 1, 3 * d + 5)  # fmt: skip
+    # One flat list, then one conversion (cheaper than a list of rows).
+    flat = [*agent.position, *(agent.velocity or zero), *agent.preferred_velocity,
+            agent.radius, top, agent.priority, 1.0, nan]  # fmt: skip
+    for nb in neighbors:
+        flat += nb.position
+        flat += nb.velocity or zero
+        flat += zero
+        flat += (nb.radius, top if nb.max_speed is None else nb.max_speed, nb.priority,
+                 1.0 if nb.cooperative else 0.0,
+                 nan if nb.responsibility is None else nb.responsibility)  # fmt: skip
+    return np.array(flat, dtype=float).reshape(len(neighbors) + 1, 3 * d + 5)
 
 
 @lru_cache(maxsize=1024)

@@ -477,12 +477,10 @@ def select_builtin(
         obs_radius = np.array([[ob.radius for ob in circles]], dtype=float).reshape(1, O)
     else:
         obs_pos, obs_radius = _NO_CIRCLES[d]
+    method, margin, limits, tau, obstacle_tau, dt, accel, weights, chain = _one_args(opts, d)
     v_, code, fail, horizon, count, n_limits, raised, in_use, at, speed_at, accel_at, mttc = K.select_one(
-        METHOD_CODE[opts.method], body_table(agent, neighbors, d), obs_pos, obs_radius,
-        math.nan if opts.safety_margin is None else float(opts.safety_margin),
-        limit_values(opts), opts.time_horizon, opts.obstacle_tau, opts.time_step,
-        math.nan if opts.max_acceleration is None else float(opts.max_acceleration),
-        weight_vector(opts, d), _chain_options(opts, d, False), ACTIVE_TOL,
+        method, body_table(agent, neighbors, d), obs_pos, obs_radius, margin, limits, tau,
+        obstacle_tau, dt, accel, weights, chain, ACTIVE_TOL,
     )  # fmt: skip
     v = v_.tolist()
     if not all(map(math.isfinite, v)):
@@ -495,7 +493,7 @@ def select_builtin(
         diag["first_infeasible"] = labels[fail]
     if raised:
         diag["speed_limit_unreachable"] = SPEED_UNREACHABLE
-    active = [labels[i] for i in np.flatnonzero(at).tolist()]
+    active = [label for label, tight in zip(labels, at.tolist(), strict=False) if tight]
     if speed_at:
         active.append("speed")
     if accel_at:
@@ -512,6 +510,29 @@ def select_builtin(
         min_time_to_collision=None if math.isinf(mttc) else float(mttc),
         diagnostics=diag,
     )
+
+
+#: :func:`_one_args` of recent options objects: (the options, d) by the options' id.
+_ONE_ARGS: dict[tuple[int, int], tuple[Options, tuple[Any, ...]]] = {}
+
+
+def _one_args(opts: Options, d: int) -> tuple[Any, ...]:
+    """:func:`solver._kernels.select_one`'s arguments that the options alone give (method,
+    pair margin, 3D limits, horizons, time step, acceleration, axis weights, the chain's
+    options), built once per options object: a service's requests mostly share one
+    (``app.schemas.to_options`` caches them by value)."""
+    hit = _ONE_ARGS.get((id(opts), d))
+    if hit is not None and hit[0] is opts:
+        return hit[1]
+    args = (METHOD_CODE[opts.method],
+            math.nan if opts.safety_margin is None else float(opts.safety_margin),
+            limit_values(opts), opts.time_horizon, opts.obstacle_tau, opts.time_step,
+            math.nan if opts.max_acceleration is None else float(opts.max_acceleration),
+            weight_vector(opts, d), _chain_options(opts, d, False))  # fmt: skip
+    if len(_ONE_ARGS) >= 256:
+        _ONE_ARGS.clear()
+    _ONE_ARGS[(id(opts), d)] = (opts, args)  # the entry keeps the options (and their id)
+    return args
 
 
 def _solver_name(backend: Backend | None, answered: bool) -> str:

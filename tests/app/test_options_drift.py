@@ -70,3 +70,21 @@ def test_spelled_twice_for_the_type_checker_agree():
     with pytest.raises(ValidationError, match="default_method"):
         Settings(default_method="magic")
     assert [s.value for s in Status] == ["optimal", "grid", "relaxed", "stop"]
+
+
+def test_request_options_are_cached_by_value_not_by_request():
+    a = OptionsIn.model_validate_json(b'{"time_horizon": 4.0, "fallback": ["relaxed"]}')
+    b = OptionsIn.model_validate_json(b'{"time_horizon": 4.0, "fallback": ["relaxed"]}')
+    assert to_options(a) is to_options(b)  # one Options for equal values
+    c = OptionsIn.model_validate_json(b'{"time_horizon": 4.5, "fallback": ["relaxed"]}')
+    d = OptionsIn.model_validate_json(b'{"time_horizon": 4.0, "fallback": ["relaxed", "brake"]}')
+    assert to_options(c).time_horizon == 4.5 and to_options(c).fallback == ("relaxed",)
+    assert to_options(d).time_horizon == 4.0 and to_options(d).fallback == ("relaxed", "brake")
+    # A field set after validation (as the service sets its default method) counts too.
+    a.method = "vo"
+    assert to_options(a).method == "vo" and to_options(b).method == "orca"
+    # Swarm options keep their neighbour search; request options have none to keep.
+    s = SwarmOptionsIn.model_validate_json(b'{"time_horizon": 4.0, "fallback": ["relaxed"]}')
+    assert to_options(s) == to_options(b)
+    wide = SwarmOptionsIn.model_validate_json(b'{"neighbor_distance": 30.0}')
+    assert to_options(wide).neighbor_distance == 30.0
