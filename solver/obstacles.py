@@ -243,6 +243,15 @@ def split_obstacles(obstacles: Iterable[Any]) -> tuple[list[Obstacle], list[Shap
 # ---------------------------------------------------------------- 2D: RVO2's obstacles
 
 
+def row_reach(tau: float, max_speed: Array, radius: Array) -> Array:
+    """How far [m] an agent's obstacle rows reach: its travel at its speed limit over the
+    obstacle horizon ``tau`` [s] plus its radius (padded). A travel too large for a float
+    is infinite, without a warning: the grids take the finite reaches."""
+    with np.errstate(over="ignore"):
+        out: Array = tau * np.asarray(max_speed, dtype=float) + radius
+    return out
+
+
 class ObstacleSet2D:
     """RVO2's obstacle vertices and kd-tree (a binary space partition of the edges).
 
@@ -591,7 +600,7 @@ class ObstacleSet2D:
         from ``PARALLEL_MIN_AGENTS`` agents (the same rows)."""
         radius = np.ascontiguousarray(radius, dtype=float)
         max_speed = np.ascontiguousarray(max_speed, dtype=float)
-        tree, grid = self.kernel_args(tau * max_speed + radius)
+        tree, grid = self.kernel_args(row_reach(tau, max_speed, radius))
         n = np.shape(P)[0]
         tasks = threads() if parallel_for(n) else 1
         kernel = OK.polygon_lines_parallel if tasks > 1 else OK.polygon_lines
@@ -627,7 +636,7 @@ class ObstacleSet2D:
     def neighbor_counts(self, P: Array, radius: Array, max_speed: Array, tau: float) -> IntArray:
         radius = np.ascontiguousarray(radius, dtype=float)
         max_speed = np.ascontiguousarray(max_speed, dtype=float)
-        tree, grid = self.kernel_args(tau * max_speed + radius)
+        tree, grid = self.kernel_args(row_reach(tau, max_speed, radius))
         start, _ids = OK.neighbor_lists(np.ascontiguousarray(P, dtype=float), radius, max_speed,
                                         float(tau), self.point, self.next, tree, grid)  # fmt: skip
         out: IntArray = np.diff(start)

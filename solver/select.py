@@ -61,7 +61,14 @@ from .constraints import (
     weight_vector,
 )
 from .neighbors import find_neighbors, parallel_for, threads
-from .obstacles import add_scene_rows, as_scene, padded_radii, scene_rows, split_obstacles
+from .obstacles import (
+    add_scene_rows,
+    as_scene,
+    padded_radii,
+    row_reach,
+    scene_rows,
+    split_obstacles,
+)
 from .reachable import TurnLimits, limits_from, select_reachable
 from .types import STATUS_BY_CODE, Agent, Neighbor, Obstacle, Options, Selection
 
@@ -813,7 +820,8 @@ def _compiled_selection(args: tuple[Any, ...], opts: Options, idx: NDArray[np.in
             padded = padded_radii(opts, Rr, S, d)
             # (args[5]: the speed limits, of the neighbours' bodies too when perceived
             # states are given: the agents' are the first n)
-            polygons = scene.set2d.fused_args(opts.obstacle_tau * args[5][:n] + padded, padded)
+            polygons = scene.set2d.fused_args(row_reach(opts.obstacle_tau, args[5][:n], padded),
+                                                  padded)  # fmt: skip
         if polygons is None:
             x_start, x_rows, padded = scene_rows(scene, P, V, Rr, S, opts)
             X = int(np.diff(x_start).max(initial=0))
