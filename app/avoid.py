@@ -80,18 +80,25 @@ def check_work(req: AvoidRequest, limit: float = MAX_AVOID_WORK) -> float:
     return work
 
 
+def check_count(n: int, limit: int) -> None:
+    """BadRequest (413) when a request's neighbours and obstacles, ``n`` together, are
+    more than ``limit`` (the service's ``max_neighbors``): the one bound of /avoid, the
+    console's /constraints and ``swarmvo avoid``."""
+    if n > limit:
+        raise BadRequest(
+            f"neighbors: {n} neighbours and obstacles exceed the limit of {limit}", status_code=413
+        )
+
+
 def parse_request(
     data: Any, max_neighbors: int = MAX_NEIGHBORS, max_work: float = MAX_AVOID_WORK
 ) -> AvoidRequest:
     """A validated request whose work is bounded, or BadRequest naming the field."""
     if not isinstance(data, dict):
         raise BadRequest("body: expected a JSON object with agent, neighbors, obstacles, options")
-    for key in ("neighbors", "obstacles"):
-        items = data.get(key)
-        if isinstance(items, list) and len(items) > max_neighbors:
-            raise BadRequest(
-                f"{key}: {len(items)} items exceed the limit of {max_neighbors}", status_code=413
-            )
+    # Bounded before validation (its cost grows with the lists).
+    lists = [data.get(key) for key in ("neighbors", "obstacles")]
+    check_count(sum(len(x) for x in lists if isinstance(x, list)), max_neighbors)
     try:
         req = AvoidRequest.model_validate(data)
     except ValidationError as exc:
@@ -181,12 +188,7 @@ def prepare_json(
     if req.options.solver not in BUILTIN_SOLVERS:
         return 0, None, None, 0.0
     try:
-        n = len(req.neighbors) + len(req.obstacles)
-        if n > max_neighbors:
-            raise BadRequest(
-                f"neighbors: {n} neighbours and obstacles exceed the limit of {max_neighbors}",
-                status_code=413,
-            )
+        check_count(len(req.neighbors) + len(req.obstacles), max_neighbors)
         return 0, None, req, check_work(req, max_work)
     except BadRequest as exc:
         return exc.status_code, {"detail": str(exc)}, None, 0.0

@@ -13,7 +13,15 @@ from fastapi import APIRouter, Body, Request, Response
 from fastapi.responses import FileResponse
 
 from app import __version__
-from app.avoid import BadRequest, answer, answer_swarm, check_batch, check_work, stop_answer
+from app.avoid import (
+    BadRequest,
+    answer,
+    answer_swarm,
+    check_batch,
+    check_count,
+    check_work,
+    stop_answer,
+)
 from app.scenarios.evaluate import utc_iso
 from app.scenarios.format import ScenarioError
 from app.schemas import (
@@ -61,12 +69,7 @@ def _defaults(options: Any, cfg: Any) -> Any:
 async def avoid(req: AvoidRequest, request: Request) -> dict[str, Any]:
     cfg = request.app.state.settings
     req = req.model_copy(update={"options": _defaults(req.options, cfg)})
-    if len(req.neighbors) + len(req.obstacles) > cfg.max_neighbors:
-        raise BadRequest(
-            f"neighbors: {len(req.neighbors) + len(req.obstacles)} neighbours and obstacles "
-            f"exceed the limit of {cfg.max_neighbors}",
-            status_code=413,
-        )
+    check_count(len(req.neighbors) + len(req.obstacles), cfg.max_neighbors)
     work = check_work(req, cfg.max_avoid_work)
     builtin = req.options.solver in _BUILTIN
     pool = request.app.state.pool

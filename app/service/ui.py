@@ -25,7 +25,7 @@ from fastapi import APIRouter, FastAPI, Query, Request
 from fastapi.responses import FileResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 
-from app.avoid import BadRequest
+from app.avoid import BadRequest, check_count
 from app.scenarios.evaluate import read_records
 from app.scenarios.trajectories import DIRNAME, FILES, list_runs, read_header
 from app.schemas import AvoidRequest, to_domain
@@ -115,9 +115,7 @@ async def run_file(job_id: str, key: str, name: str, request: Request) -> FileRe
 async def constraints(req: AvoidRequest, request: Request) -> dict[str, Any]:
     """For drawing: ``normal . v >= offset`` per row [m/s], hard (obstacles, limits) or not,
     and the speed radius used. The velocity itself comes from POST /avoid."""
-    limit = request.app.state.settings.max_neighbors
-    if len(req.neighbors) + len(req.obstacles) > limit:
-        raise BadRequest(f"neighbors: neighbours and obstacles exceed the limit of {limit}", 413)
+    check_count(len(req.neighbors) + len(req.obstacles), request.app.state.settings.max_neighbors)
     try:
         agent, neighbors, obstacles, options = to_domain(req)
         cs = build_constraints(agent, neighbors, obstacles, options)

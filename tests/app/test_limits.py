@@ -255,3 +255,31 @@ def test_small_avoid_fast_path_inline_or_in_a_worker_by_its_work(client, monkeyp
         got = r.json()
         assert got["velocity"] == direct["velocity"] and got["status"] == direct["status"]
         assert set(got) == set(direct)
+
+
+def test_neighbours_and_obstacles_are_bounded_together_everywhere(tmp_path):
+    # 600 neighbours and 600 obstacles: each list under the default limit of 1000, both
+    # together over it. The service, the console's /constraints and `swarmvo avoid` (as a
+    # user types it) refuse it alike, before any validation or selection.
+    import subprocess
+    import sys
+
+    from app.avoid import BadRequest, parse_request
+
+    nb = REQ["neighbors"][0]
+    body = dict(REQ, neighbors=[nb] * 600,
+                obstacles=[{"position": [0, 9 + i], "radius": 0.5} for i in range(600)])  # fmt: skip
+    detail = "neighbors: 1200 neighbours and obstacles exceed the limit of 1000"
+    with pytest.raises(BadRequest) as exc:
+        parse_request(body)
+    assert exc.value.status_code == 413 and str(exc.value) == detail
+    with TestClient(create_app(Settings(data_dir=tmp_path))) as c:
+        for path in ("/avoid", "/console/constraints"):
+            r = c.post(path, json=body)
+            assert r.status_code == 413 and r.json()["detail"] == detail, (path, r.text)
+    req = tmp_path / "req.json"
+    req.write_text(json.dumps(body))
+    out = subprocess.run([sys.executable, "-m", "app.cli", "avoid", str(req)],
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 1 and detail in out.stderr, (out.stdout, out.stderr)
+    assert json.loads(out.stdout) == {"error": detail, "line": 1}
