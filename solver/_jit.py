@@ -3,9 +3,10 @@
 The kernels in :mod:`solver._kernels` and :mod:`solver._geom_kernels` are written in the
 subset of Python that numba compiles, so the same code runs (slowly) as plain Python
 where numba is missing. ``NUMBA_AVAILABLE`` says which one is in use; ``prange`` is numba's parallel range
-(plain ``range`` without numba) for kernels compiled with ``parallel=True``. ``cycles()``
-reads a clock inside a kernel (the CPU's cycle counter; its unit is calibrated by the
-caller against ``time.perf_counter``), where ``CYCLE_COUNTER`` says one is available.
+(plain ``range`` without numba) for kernels compiled with ``parallel=True``. ``ticks()``
+reads a clock inside a kernel: the CPU's time-stamp counter on x86-64 (its rate is
+calibrated by the caller against ``time.perf_counter``), nanoseconds without numba, and
+0 where ``TICK_COUNTER`` says there is none to read.
 
 Compiled code is cached on disk. numba's cache does not notice when a function that a
 cached kernel calls lives in another file and changes, so the cache directory is keyed
@@ -77,7 +78,7 @@ try:  # pragma: no cover - exercised implicitly
         from numba.extending import intrinsic
 
         @intrinsic
-        def _read_cycles(typingctx: Any) -> Any:
+        def _read_ticks(typingctx: Any) -> Any:
             def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
                 fnty = ir.FunctionType(ir.IntType(64), [])
                 fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter")
@@ -86,17 +87,17 @@ try:  # pragma: no cover - exercised implicitly
             return nbtypes.int64(), codegen
 
         @njit
-        def cycles() -> int:
-            return _read_cycles()  # type: ignore[call-arg, no-any-return]
+        def ticks() -> int:
+            return _read_ticks()  # type: ignore[call-arg, no-any-return]
 
-        CYCLE_COUNTER = True
+        TICK_COUNTER = True
     else:  # pragma: no cover - depends on the machine
         # llvm.readcyclecounter traps in user space on some architectures (AArch64).
         @njit
-        def cycles() -> int:
+        def ticks() -> int:
             return 0
 
-        CYCLE_COUNTER = False
+        TICK_COUNTER = False
 
     def _renamed(fn: Callable[..., Any], suffix: str) -> Callable[..., Any]:
         twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
@@ -110,9 +111,9 @@ except ImportError as exc:  # pragma: no cover - depends on the machine
     NUMBA_AVAILABLE = False
     NUMBA_REASON = f"numba not importable ({exc}); kernels run as plain Python"
     prange = range  # type: ignore[misc]
-    CYCLE_COUNTER = True
+    TICK_COUNTER = True
 
-    def cycles() -> int:
+    def ticks() -> int:
         return time.perf_counter_ns()
 
     def njit(*args: Any, **kwargs: Any) -> Any:

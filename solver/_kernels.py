@@ -931,15 +931,27 @@ def _select_batch(method, pos, vel, pref, radius, speed, margin, prio, coop, res
     ``block`` agents; ``tasks`` runs of consecutive blocks share the work out (one set of
     buffers each). Blocks are independent, so the answer is the same for any block size
     and any number of tasks and threads."""
-    n = idx.shape[0]
+    blocks, tasks, B = task_split(idx.shape[0], tasks, block)
+    for t in prange(tasks):
+        c0, c1 = task_blocks(t, tasks, blocks)
+        _select_blocks(c0, c1, B, method, pos, vel, pref, radius, speed, margin, prio, coop, resp,
+                       idx, obs_pos, obs_radius, obs_valid, limits, tau, obstacle_tau, dt, accel,
+                       weights, x_start, x_rows, X, opt, out)  # fmt: skip
+
+
+@njit(inline="always")
+def task_split(n, tasks, block):
+    """(blocks, tasks, B) of :func:`select_batch` over n agents: blocks of B = ``block``
+    agents (at least one), and at most one task per block."""
     B = max(1, block)
     blocks = (n + B - 1) // B
-    tasks = max(1, min(tasks, blocks))
-    for t in prange(tasks):
-        _select_blocks(t * blocks // tasks, (t + 1) * blocks // tasks, B, method, pos, vel, pref,
-                       radius, speed, margin, prio, coop, resp, idx, obs_pos, obs_radius,
-                       obs_valid, limits, tau, obstacle_tau, dt, accel, weights, x_start, x_rows,
-                       X, opt, out)  # fmt: skip
+    return blocks, max(1, min(tasks, blocks)), B
+
+
+@njit(inline="always")
+def task_blocks(t, tasks, blocks):
+    """Task t's blocks c0..c1 - 1 (of :func:`task_split`'s): runs of consecutive blocks."""
+    return t * blocks // tasks, (t + 1) * blocks // tasks
 
 
 @njit

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from .._jit import cycles, njit, prange
-from .._kernels import _select_blocks, select_batch
+from .._jit import njit, prange, ticks
+from .._kernels import _select_blocks, select_batch, task_blocks, task_split
 from ..neighbors import _bucket, cell_box, grid_knn, grid_knn_range, grid_serves, in_cell
 from ..steering import _update_blocked, toward_one, turn_one
 
@@ -283,7 +283,8 @@ def _swarm_front(tasks, B, pos, vel, target, pref_speed, has_goal, fixed, bias, 
                  blocked, parked, noise, coords, order, start, spos, scell, mask, inv_cell, nd,
                  idx, d2, method, radius, speed, margin, prio, coop, resp, obs_pos, obs_radius,
                  obs_valid, limits, tau, obstacle_tau, dt_sel, accel, weights, x_start, x_rows, X,
-                 chain_opt, all_coop, out, goal_pref, pref, new_v, radii, nearest, flown):  # fmt: skip
+                 chain_opt, all_coop, out, goal_pref, pref, new_v, radii, nearest,
+                 flown):  # fmt: skip
     """Steps 2 to 4 of :func:`swarm_step` in one parallel loop over the selection's tasks
     (:func:`solver._kernels.select_batch`'s runs of blocks of B agents): each task takes
     its own agents' neighbours (:func:`solver.neighbors.grid_knn_range`), preferred
@@ -293,11 +294,10 @@ def _swarm_front(tasks, B, pos, vel, target, pref_speed, has_goal, fixed, bias, 
     keeps its agents' rows from the neighbours to the answers (one parallel loop a step
     instead of two, which is what two threads gain on at a few hundred agents)."""
     n = pos.shape[0]
-    blocks = (n + B - 1) // B
-    tasks = max(1, min(tasks, blocks))
+    blocks, tasks, B = task_split(n, tasks, B)
+    tasks = min(tasks, nearest.shape[0], flown.shape[0])  # (the caller sized them alike)
     for t in prange(tasks):
-        c0 = t * blocks // tasks
-        c1 = (t + 1) * blocks // tasks
+        c0, c1 = task_blocks(t, tasks, blocks)
         lo = c0 * B
         hi = min(n, c1 * B)
         grid_knn_range(lo, hi, pos, coords, order, start, spos, scell, mask, inv_cell, nd, idx,
@@ -328,7 +328,8 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     """One simulator step of a swarm that the compiled selection answers (no shapes,
     circles, sensing, waypoints or turn-limited or acceleration dynamics), in one call:
     the composition of the step's kernels in the simulator's order, each the one the
-    step-by-step path calls (:func:`solver.sim.engine.simulate` says which):
+    step-by-step path calls or a loop over the same per-agent body
+    (:func:`solver.sim.engine.simulate` says which):
 
     1. the hashed grid of the positions, where one serves
        (:func:`solver.neighbors.grid_serves`, :class:`~solver.neighbors.SpatialIndex`'s rule);
@@ -346,9 +347,10 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
        agents, the motion (:func:`advance`) into ``moved``.
 
     ``par``: over all of numba's threads, the same answers: steps 2 to 4 in one parallel
-    loop (:func:`_swarm_front`), step 5 in another. Returns (``STEP_DONE``, ``STEP_CROWDED`` or ``STEP_UNSERVED``,
-    nearest-neighbour distance ratio, pairs in contact during the step, at its end, the
-    smallest gap ratio, every agent with a goal arrived). When declined, nothing the
+    loop (:func:`_swarm_front`), step 5 in another. Returns (``STEP_DONE``,
+    ``STEP_CROWDED`` or ``STEP_UNSERVED``, nearest-neighbour distance ratio, pairs in
+    contact during the step, at its end, the smallest gap ratio, every agent with a goal
+    arrived). When declined, nothing the
     caller keeps between steps (``path``, ``status_totals``, the blocked shares) has
     changed."""
     (target, pref_speed, has_goal, fixed, tol, bias, bias_reach, blocked, smooth, noise,
@@ -370,10 +372,10 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
     if bias != 0.0:
         at_goals(target, pos, tol, has_goal, cur, last, parked)
     if par:
-        T = max(1, min(tasks, (n + max(1, block) - 1) // max(1, block)))
+        _, T, B = task_split(n, tasks, block)
         near = np.empty(T)
         flown = np.empty(T, dtype=np.bool_)
-        swarm_front_parallel(tasks, max(1, block), pos, vel, target, pref_speed, has_goal, fixed,
+        swarm_front_parallel(T, B, pos, vel, target, pref_speed, has_goal, fixed,
                              bias, bias_reach, blocked, parked, noise, coords, order, start, spos,
                              scell, mask, inv_cell, nd, idx, d2, method, radius, speed, margin,
                              prio, coop, resp, obs_pos, obs_radius, obs_valid, limits, tau,
@@ -425,7 +427,7 @@ def swarm_step(pos, vel, steer, grid, nbrs, sel, contact, out, goal_pref, pref, 
 @njit
 def swarm_steps(m_max, stop_on_done, pos, vel, goals, blocked, smooth, noise, waypoints, grid,
                 nbrs, sel, contact, out, goal_pref, pref, path, status_totals, par, pos_out,
-                vel_out, pos_last, nearest, smallest, ticks):  # fmt: skip
+                vel_out, pos_last, nearest, smallest, spent):  # fmt: skip
     """Up to ``m_max`` steps of :func:`swarm_step` in one call, each from the state the one
     before left, while the steps are uneventful: it stops after a step whose contact scan
     found a pair in contact (its pairs' keys are the caller's to find), after the step in
@@ -437,9 +439,10 @@ def swarm_steps(m_max, stop_on_done, pos, vel, goals, blocked, smooth, noise, wa
     last two. Writes the state after the last step taken into ``pos_out``/``vel_out``
     and its starting positions into ``pos_last``; per step k taken, the nearest-neighbour
     ratio ``nearest[k]``, the scan's smallest gap ratio ``smallest[k]`` and its cost
-    ``ticks[k]`` (:func:`solver._jit.cycles`). Returns (steps taken, ``STEP_DONE`` or the
-    code of the step declined, the last step's pairs in contact during it and at its end,
-    every agent with a goal arrived after it, the cycles of the declined attempt)."""
+    ``spent[k]`` in ticks (:func:`solver._jit.ticks`). Returns (steps taken,
+    ``STEP_DONE`` or the code of the step declined, the last step's pairs in contact during
+    it and at its end, every agent with a goal arrived after it, the ticks of the declined
+    attempt)."""
     target, pref_speed, has_goal, fixed, tol, bias, bias_reach = goals
     cur, last = waypoints
     n, d = pos.shape
@@ -454,7 +457,7 @@ def swarm_steps(m_max, stop_on_done, pos, vel, goals, blocked, smooth, noise, wa
     hits = 0
     ends = 0
     done = False
-    t_prev = cycles()
+    t_prev = ticks()
     for k in range(m_max):
         noise_k = noise[k] if noise.shape[0] else no_noise
         steer = (target, pref_speed, has_goal, fixed, tol, bias, bias_reach, blocked, smooth,
@@ -467,8 +470,8 @@ def swarm_steps(m_max, stop_on_done, pos, vel, goals, blocked, smooth, noise, wa
         if c != STEP_DONE:
             code = c
             break
-        t = cycles()
-        ticks[k] = t - t_prev
+        t = ticks()
+        spent[k] = t - t_prev
         t_prev = t
         nearest[k] = near
         smallest[k] = small
@@ -481,7 +484,7 @@ def swarm_steps(m_max, stop_on_done, pos, vel, goals, blocked, smooth, noise, wa
         done = arrived
         if h or e or (stop_on_done and arrived):
             break
-    tail = cycles() - t_prev
+    tail = ticks() - t_prev
     for i in range(n):
         for a in range(d):
             pos_out[i, a] = p[i, a]

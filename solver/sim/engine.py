@@ -31,7 +31,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import _kernels as K
-from .._jit import CYCLE_COUNTER
 from ..neighbors import (
     GRID_MAX_OCCUPANCY,
     GRID_MAX_RINGS,
@@ -302,14 +301,15 @@ class CompiledStep:
         declines (which the step-by-step path then takes; nothing has changed for it).
         ``noise``: (m_max, n, d), the steps' perturbations, or None."""
         n, d = self.n, self.d
+        if self.unserved >= self.GIVE_UP:
+            none = np.zeros(0)
+            return StepRun(0, STEP_UNSERVED, pos, vel, pos, none, none,
+                           np.zeros(0, dtype=np.int64), 0, 0, False, 0)  # fmt: skip
         out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
                          np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
         pos_out, vel_out, start = np.empty((n, d)), np.empty((n, d)), np.empty((n, d))
         nearest, smallest = np.empty(m_max), np.empty(m_max)
         ticks = np.zeros(m_max, dtype=np.int64)
-        if self.unserved >= self.GIVE_UP:
-            return StepRun(0, STEP_UNSERVED, pos, vel, start, nearest, smallest, ticks, 0, 0,
-                           False, 0)  # fmt: skip
         taken, code, hits, ends, done, tail = swarm_steps(
             m_max, stop_on_done, pos, vel, self.goals, blocked, self.smooth,
             self.no_noise3 if noise is None else noise, self.waypoints,
@@ -330,10 +330,10 @@ class StepRun:
     """What :meth:`CompiledStep.run` did: ``taken`` steps (then ``code``: ``STEP_DONE``,
     or the code of the step it declined); the state after them (``pos``, ``vel``) and the
     last one's starting positions (``start``); per step its nearest-neighbour ratio, the
-    contact scan's smallest gap ratio and its cycles (:func:`solver._jit.cycles`); the
+    contact scan's smallest gap ratio and its ticks (:func:`solver._jit.ticks`); the
     last step's pairs in contact during it and at its end (``hits``, ``ends``: only the
     last can have any), whether every agent with a goal had arrived after it, and the
-    cycles of the declined attempt (``tail``)."""
+    ticks of the declined attempt (``tail``)."""
 
     taken: int
     code: int
@@ -366,7 +366,8 @@ def simulate(
         compiled_step: take each step in one compiled call where the scenario allows
             (:class:`CompiledStep`), and without a ``recorder`` runs of up to
             ``RUN_AHEAD_STEPS`` steps in one call (:meth:`CompiledStep.run`; each step's
-            time in ``step_times_ms`` is its share of the call by its CPU cycles); False:
+            time in ``step_times_ms`` is its share of the call by the CPU's time-stamp
+            counter, :func:`solver._jit.ticks`, or an equal share without one); False:
             always step by step (the same answers, and each phase timed on its own in
             ``extra["phase_s"]``).
     """
@@ -444,20 +445,23 @@ def simulate(
     if recorder is not None:
         recorder.begin(pos, vel)
     # The perturbations of the steps' preferred velocities, drawn ahead of the steps that
-    # use them (a run of compiled steps takes several at once): whichever path takes each
-    # step, the run's stream is the same.
+    # use them (a run of compiled steps takes several at once) in blocks of up to
+    # RUN_AHEAD_STEPS steps and 2^22 numbers: whichever path takes each step, the run's
+    # stream is the same (a block is the same stream as row after row).
     queued = np.zeros((0, n, spec.dim))
+    block_rows = max(1, min(RUN_AHEAD_STEPS, (1 << 22) // max(1, n * spec.dim)))
 
-    def noise_rows(k: int) -> Array:
+    def noise_rows() -> Array:
+        """The queued perturbations (at least one step's), drawn when none are left."""
         nonlocal queued
-        if len(queued) < k:
-            more = rng.normal(scale=spec.perturbation, size=(k - len(queued), n, spec.dim))
-            queued = np.concatenate([queued, more])
-        return queued[:k]
+        if not len(queued):
+            queued = rng.normal(scale=spec.perturbation, size=(block_rows, n, spec.dim))
+        return queued
 
     # Runs of compiled steps in one call (CompiledStep.run) where nothing between the
-    # steps needs Python: no recorder, no initial overlap still running.
-    ahead = compiled is not None and recorder is None and CYCLE_COUNTER
+    # steps needs Python: no recorder, no initial overlap still running (tracker.quiet),
+    # the compiled step not given up (GIVE_UP).
+    ahead = compiled is not None and recorder is None
     retry = False  # the step a run declined goes step by step
     carry = 0.0  # [s] of that declined attempt, counted in that step's time
     step = 0
@@ -470,9 +474,12 @@ def simulate(
             m_max = min(RUN_AHEAD_STEPS, spec.max_steps - step)
             if every:
                 m_max = min(m_max, every - step % every)  # a frame's step ends a run
+            ahead_noise = None
+            if spec.perturbation:
+                ahead_noise = noise_rows()[:m_max]
+                m_max = len(ahead_noise)
             t_run = time.perf_counter()
-            run = compiled.run(pos, vel, noise_rows(m_max) if spec.perturbation else None,
-                               blocked, path, status_totals, m_max,
+            run = compiled.run(pos, vel, ahead_noise, blocked, path, status_totals, m_max,
                                any_goal and makespan is None)  # fmt: skip
             t_ran = time.perf_counter()
             m = run.taken
@@ -488,19 +495,24 @@ def simulate(
                              (run.hits, run.ends, float(run.smallest[q])))  # fmt: skip
                 ratios.append(tracker.last_ratio)
             t_tracked = time.perf_counter()
-            # Each step's share of the call by its cycles; the declined attempt's is the
-            # next step's (as for a single compiled step).
+            # Each step's share of the call by its ticks (without a tick counter, an equal
+            # share); the declined attempt's is the next step's, as for a single step.
+            call = t_ran - t_run
             spent = int(run.ticks.sum()) + run.tail
-            per_cycle = (t_ran - t_run) / spent if spent > 0 else 0.0
-            carry = 0.0 if run.code == STEP_DONE else (run.tail * per_cycle if m else t_ran - t_run)
-            phase[4] += t_ran - t_run - carry
+            if run.code == STEP_DONE:
+                carry = 0.0
+            else:
+                carry = call if not m else (run.tail * call / spent if spent > 0 else 0.0)
+            shares = (run.ticks * ((call - carry) / spent) if spent > 0
+                      else np.full(m, (call - carry) / max(m, 1)))  # fmt: skip
+            phase[4] += call - carry
             phase[5] += carry
             phase[3] += t_tracked - t_ran
             tracked = (t_tracked - t_ran) / max(m, 1)
             if m:
                 pos, vel = run.pos, run.vel
             for k in range(m):
-                step_ms.append((float(run.ticks[k]) * per_cycle + tracked) * 1e3)
+                step_ms.append((float(shares[k]) + tracked) * 1e3)
                 trace.append(ratios[k])
                 steps = step + k + 1
                 if k == m - 1:
@@ -517,7 +529,7 @@ def simulate(
             continue
         retrying, retry = retry, False
         t0 = t_step = time.perf_counter()
-        noise = noise_rows(1)[0] if spec.perturbation else None
+        noise = noise_rows()[0] if spec.perturbation else None
         queued = queued[1:]
         fast = None if compiled is None or retrying else compiled.step(
             pos, vel, noise, blocked, path, status_totals
@@ -689,7 +701,8 @@ _WARM = False
 def warmup() -> None:
     """Load every compiled kernel a simulation uses (once per process), so that no run's
     step times include it: a few steps of a tiny 2D and 3D scene with an obstacle, and of
-    one the hashed grid serves (the grid and the compiled step)."""
+    one the hashed grid serves (the grid and the compiled step: in runs of steps, and one
+    step a call as with a recorder)."""
     global _WARM
     if _WARM:
         return
@@ -711,4 +724,17 @@ def warmup() -> None:
                 options=Options(time_step=0.1), right_hand_bias=0.1,
             )  # fmt: skip
             simulate(spec)
+            if n == GRID_MIN_AGENTS:
+                # With a recorder each compiled step is one call (CompiledStep.step).
+                simulate(spec, recorder=_Discard())
     _WARM = True
+
+
+class _Discard:
+    """A :class:`StepRecorder` that keeps nothing (for :func:`warmup`)."""
+
+    def begin(self, positions: Array, velocities: Array) -> None:
+        pass
+
+    def step(self, positions: Array, velocities: Array, preferred: Array, status: Any) -> None:
+        pass

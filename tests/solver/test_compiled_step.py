@@ -176,14 +176,16 @@ def test_the_parallel_step_is_the_step_by_step_run(
     numba.set_num_threads(2)
     try:
         assert work_split(spec.n)[0] == 2
-        fast, slow = _both(spec)
+        # A frame every step (one step a call), then none (runs of steps).
+        runs = [_both(spec), _both(spec, frames=0)]
     finally:
         numba.set_num_threads(was)
-    compiled = fast.extra["phase_s"]["compiled"]
-    assert compiled == 0.0 if expect == "declined" else compiled > 0.0
-    if expect == "contacts":
-        assert fast.collisions > 0
-    _assert_same_run(fast, slow)
+    for fast, slow in runs:
+        compiled = fast.extra["phase_s"]["compiled"]
+        assert compiled == 0.0 if expect == "declined" else compiled > 0.0
+        if expect == "contacts":
+            assert fast.collisions > 0
+        _assert_same_run(fast, slow)
 
 
 @pytest.mark.parametrize("frames", [0, 7])
@@ -197,12 +199,24 @@ def test_the_parallel_step_is_the_step_by_step_run(
     ],
     ids=["circle-40-noise", "circle-40-half-cooperative", "sphere-60", "circle-150"],
 )
-def test_runs_of_compiled_steps_are_the_step_by_step_run(spec: SwarmSpec, frames: int) -> None:
+def test_runs_of_compiled_steps_are_the_step_by_step_run(
+    spec: SwarmSpec, frames: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # Without a frame every step, the compiled steps go in runs of several per call
     # (CompiledStep.run), each run ending at a contact, a frame or the arrival: the noise,
     # the contact bookkeeping, the separation trace and the progress calls are the same.
+    taken: list[int] = []
+    run = CompiledStep.run
+
+    def counted(self, *args):  # type: ignore[no-untyped-def]
+        out = run(self, *args)
+        taken.append(out.taken)
+        return out
+
+    monkeypatch.setattr(CompiledStep, "run", counted)
     calls: list[list[int]] = [[], []]
     fast = simulate(spec, record_frames=frames, progress=calls[0].append)
+    assert max(taken) > 1 and sum(taken) == fast.steps
     slow = simulate(spec, record_frames=frames, progress=calls[1].append, compiled_step=False)
     assert calls[0] == calls[1] == list(range(1, fast.steps + 1))
     if frames == 0:
@@ -245,3 +259,22 @@ def test_a_run_of_compiled_steps_stops_where_one_needs_python() -> None:
     assert declined.taken == 0 and declined.code == STEP_CROWDED
     for a, b in zip(before, (blocked, path, totals), strict=True):
         assert np.array_equal(a, b)
+
+
+def test_warmup_loads_both_ways_of_taking_compiled_steps():
+    # In a fresh process (in this one, earlier tests have loaded them): a run with a
+    # recorder (one step a call) must not load a kernel in its first step either.
+    pytest.importorskip("numba")
+    import subprocess
+    import sys
+
+    code = (
+        "from solver.sim import _kernels as SK\n"
+        "from solver.sim.engine import warmup\n"
+        "warmup()\n"
+        "for k in (SK.swarm_step, SK.swarm_steps):\n"
+        "    assert k.signatures, k\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
