@@ -20,6 +20,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import time
 from collections.abc import Callable, Iterable, Sized
@@ -342,7 +343,10 @@ def _execute_dask(
 
 
 def summarise(records: list[dict[str, Any]], runs: Sized) -> dict[str, Any]:
-    """The summary.json aggregate over records (failed runs are counted, not averaged)."""
+    """The summary.json aggregate over records (failed runs are counted, not averaged),
+    in the runs' order whatever order they finished in (several workers): the same runs
+    give the same summary, to the last bit of every mean, and groups in the runs' order."""
+    records = sorted(records, key=_run_order)
     ok = [r for r in records if "error" not in r]
     failed = [r for r in records if "error" in r]
     s = _aggregate(ok)
@@ -361,6 +365,13 @@ def summarise(records: list[dict[str, Any]], runs: Sized) -> dict[str, Any]:
         ]
     s["runs_total"] = len(runs)
     return s
+
+
+def _run_order(record: dict[str, Any]) -> tuple[Any, ...]:
+    """A run id's place among the runs: its numbers compared as numbers (``c2/s10`` after
+    ``c2/s9``, as :func:`app.scenarios.format.expand` numbers them)."""
+    parts = re.split(r"(\d+)", str(record.get("id", "")))
+    return tuple((0, int(p)) if p.isdigit() else (1, p) for p in parts)
 
 
 def _aggregate(rs: list[dict[str, Any]]) -> dict[str, Any]:

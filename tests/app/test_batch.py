@@ -146,6 +146,30 @@ def test_worker_processes_match_in_process(tmp_path):
         read_records(tmp_path / "b" / "runs.jsonl")
     )
     assert one["collisions"] == two["collisions"]
+    # The summaries too, whatever order the workers finished in: every aggregate and the
+    # groups in the runs' order.
+    summary_timing = TIMING + ("workers", "complete")
+
+    def same(s):
+        return {k: v for k, v in s.items() if not any(t in k for t in summary_timing)}
+
+    assert [g["labels"] for g in two["groups"]] == [{"params.agents": a} for a in (2, 3, 4, 5)]
+    assert {k: v for k, v in same(one).items() if k != "groups"} == {
+        k: v for k, v in same(two).items() if k != "groups"
+    }
+
+
+def test_a_summary_is_the_same_whatever_order_the_runs_finished_in(tmp_path):
+    from app.scenarios.evaluate import summarise
+
+    agents = list(range(2, 13))  # ids c0/s0 .. c0/s10: s10 sorts after s9, not after s1
+    src = write(tmp_path, dict(SMALL, sweep={"params.agents": agents}))
+    evaluate(src, tmp_path / "a", workers=1, plots=False)
+    records = read_records(tmp_path / "a" / "runs.jsonl")
+    ref = summarise(records, records)
+    shuffled = records[::-1][4:] + records[::-1][:4]
+    assert summarise(shuffled, records) == ref
+    assert [g["labels"]["params.agents"] for g in ref["groups"]] == agents
 
 
 def test_dask_cluster_matches_local_run(tmp_path):
