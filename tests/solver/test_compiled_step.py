@@ -259,22 +259,3 @@ def test_a_run_of_compiled_steps_stops_where_one_needs_python() -> None:
     assert declined.taken == 0 and declined.code == STEP_CROWDED
     for a, b in zip(before, (blocked, path, totals), strict=True):
         assert np.array_equal(a, b)
-
-
-def test_warmup_loads_both_ways_of_taking_compiled_steps():
-    # In a fresh process (in this one, earlier tests have loaded them): a run with a
-    # recorder (one step a call) must not load a kernel in its first step either.
-    pytest.importorskip("numba")
-    import subprocess
-    import sys
-
-    code = (
-        "from solver.sim import _kernels as SK\n"
-        "from solver.sim.engine import warmup\n"
-        "warmup()\n"
-        "for k in (SK.swarm_step, SK.swarm_steps):\n"
-        "    assert k.signatures, k\n"
-    )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=600)  # fmt: skip
-    assert done.returncode == 0, done.stderr[-2000:]

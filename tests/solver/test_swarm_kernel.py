@@ -215,20 +215,30 @@ def test_the_fused_polygon_kernel_gives_one_answer_on_any_number_of_tasks():
             np.testing.assert_array_equal(a, b)
 
 
-def test_warmup_loads_the_shapes_kernels():
-    # A gateway with a geofence must not pay for compiling or loading the shapes' kernels
-    # in its first control cycle. In a fresh process: in this one, earlier tests may have
-    # loaded them.
+@pytest.mark.parametrize(
+    ("warm", "kernels"),
+    [
+        # A gateway with a geofence must not pay for compiling or loading the shapes'
+        # kernels in its first control cycle.
+        ("solver.select", "from solver import _obstacle_kernels as K\n"
+                          "ks = (K.polygon_horizons, K.polygon_lines, K.polytope_rows)\n"),
+        # Nor a run its first compiled step, in runs of steps or one step a call (with a
+        # recorder).
+        ("solver.sim.engine", "from solver.sim import _kernels as K\n"
+                              "ks = (K.swarm_step, K.swarm_steps)\n"),
+    ],
+    ids=["shapes", "compiled-steps"],
+)  # fmt: skip
+def test_warmup_loads_the_kernels(warm, kernels):
+    # In a fresh process: in this one, earlier tests may have loaded them.
     pytest.importorskip("numba")
     import subprocess
     import sys
 
     code = (
-        "from solver import _obstacle_kernels as OK\n"
-        "from solver.select import warmup\n"
-        "warmup()\n"
-        "for k in (OK.polygon_horizons, OK.polygon_lines, OK.polytope_rows):\n"
-        "    assert k.signatures, k\n"
+        kernels
+        + f"from {warm} import warmup\nwarmup()\n"
+        + ("for k in ks:\n    assert k.signatures, k\n")
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=600)  # fmt: skip
