@@ -52,9 +52,16 @@ def _cache_dir() -> str:
 try:  # pragma: no cover - exercised implicitly
     if os.environ.get("SWARMVO_DISABLE_NUMBA") == "1":
         raise ImportError("disabled by SWARMVO_DISABLE_NUMBA=1")
-    if "NUMBA_CACHE_DIR" not in os.environ:
+    chosen = "NUMBA_CACHE_DIR" in os.environ  # the user's own directory, kept
+    if not chosen:
         os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
     import numba
+
+    if not chosen:
+        # numba imported before this module (a script's own ``import numba``) has read its
+        # configuration already: without this, it would cache next to the sources,
+        # under a key that does not see the other kernel files change.
+        numba.config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
     NUMBA_AVAILABLE = True
     NUMBA_REASON = f"numba {numba.__version__}"

@@ -243,3 +243,24 @@ def test_warmup_loads_the_kernels(warm, kernels):
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_the_kernel_cache_is_keyed_even_when_numba_was_imported_first(tmp_path):
+    # A script that imports numba before swarmvo: the kernels still cache under the
+    # directory keyed by every kernel file (solver._jit), not next to the sources.
+    pytest.importorskip("numba")
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["SWARMVO_CACHE_DIR"] = str(tmp_path)
+    code = (
+        "import numba\n"
+        "from solver import _jit\n"
+        "assert numba.config.CACHE_DIR == _jit._cache_dir(), numba.config.CACHE_DIR\n"
+        f"assert numba.config.CACHE_DIR.startswith({str(tmp_path)!r})\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
