@@ -61,7 +61,7 @@ try:  # pragma: no cover - exercised implicitly
         # numba imported before this module (a script's own ``import numba``) has read its
         # configuration already: without this, it would cache next to the sources,
         # under a key that does not see the other kernel files change.
-        numba.config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
+        numba.config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]  # type: ignore[attr-defined]
 
     NUMBA_AVAILABLE = True
     NUMBA_REASON = f"numba {numba.__version__}"
