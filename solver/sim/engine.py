@@ -247,6 +247,16 @@ class CompiledStep:
         sel = selector.step_args(J, *self.split)
         assert sel is not None  # of() checked
         self._sel = sel
+        self.par = self.split[0] > 1
+        # swarm_step's grid and neighbour arguments (the buffers, refilled every step).
+        self._grid_args = (*self.grid, self.cell, GRID_MAX_OCCUPANCY)
+        self._nbrs = (self.cell, self.idx, self.d2)
+
+    def _chain_out(self) -> Any:
+        """A step's selection answers (:class:`solver._kernels.ChainOut`), fresh."""
+        n, d = self.n, self.d
+        return K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
+                          np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
 
     @classmethod
     def of(cls, spec: SwarmSpec, selector: SwarmSelector | None, tracker: ContactTracker,
@@ -277,13 +287,11 @@ class CompiledStep:
             return None
         steer = (*self.goals, blocked, self.smooth, self.no_noise if noise is None else noise,
                  *self.waypoints)  # fmt: skip
-        out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
-                         np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
+        out = self._chain_out()
         pref, new_v, moved = np.empty((n, d)), np.empty((n, d)), np.empty((n, d))
         code, nearest, hits, ends, smallest, done = swarm_step(
-            pos, vel, steer, (*self.grid, self.cell, GRID_MAX_OCCUPANCY),
-            (self.cell, self.idx, self.d2), self._sel, self.contact, out, self.goal_pref, pref,
-            new_v, moved, path, status_totals, self.split[0] > 1,
+            pos, vel, steer, self._grid_args, self._nbrs, self._sel, self.contact, out,
+            self.goal_pref, pref, new_v, moved, path, status_totals, self.par,
         )  # fmt: skip
         if code != STEP_DONE:
             self.unserved = self.unserved + 1 if code == STEP_UNSERVED else 0
@@ -299,23 +307,22 @@ class CompiledStep:
         while they are uneventful: it stops after a step with a pair in contact, after the
         step every agent with a goal arrived in (``stop_on_done``), or at a step it
         declines (which the step-by-step path then takes; nothing has changed for it).
+        Once :meth:`step`'s ``GIVE_UP`` rule holds, it takes none (``STEP_UNSERVED``).
         ``noise``: (m_max, n, d), the steps' perturbations, or None."""
         n, d = self.n, self.d
         if self.unserved >= self.GIVE_UP:
             none = np.zeros(0)
             return StepRun(0, STEP_UNSERVED, pos, vel, pos, none, none,
                            np.zeros(0, dtype=np.int64), 0, 0, False, 0)  # fmt: skip
-        out = K.ChainOut(np.empty((n, d)), np.empty(n, dtype=np.int64),
-                         np.empty(n, dtype=np.int64), np.empty(n))  # fmt: skip
+        out = self._chain_out()
         pos_out, vel_out, start = np.empty((n, d)), np.empty((n, d)), np.empty((n, d))
         nearest, smallest = np.empty(m_max), np.empty(m_max)
         ticks = np.zeros(m_max, dtype=np.int64)
         taken, code, hits, ends, done, tail = swarm_steps(
             m_max, stop_on_done, pos, vel, self.goals, blocked, self.smooth,
-            self.no_noise3 if noise is None else noise, self.waypoints,
-            (*self.grid, self.cell, GRID_MAX_OCCUPANCY), (self.cell, self.idx, self.d2),
-            self._sel, self.contact, out, self.goal_pref, np.empty((n, d)), path, status_totals,
-            self.split[0] > 1, pos_out, vel_out, start, nearest, smallest, ticks,
+            self.no_noise3 if noise is None else noise, self.waypoints, self._grid_args,
+            self._nbrs, self._sel, self.contact, out, self.goal_pref, np.empty((n, d)), path,
+            status_totals, self.par, pos_out, vel_out, start, nearest, smallest, ticks,
         )  # fmt: skip
         if taken:
             self.unserved = 0
@@ -459,18 +466,15 @@ def simulate(
         return queued
 
     # Runs of compiled steps in one call (CompiledStep.run) where nothing between the
-    # steps needs Python: no recorder, no initial overlap still running (tracker.quiet),
-    # the compiled step not given up (GIVE_UP).
+    # steps needs Python: no recorder, no initial overlap still running (tracker.quiet).
     ahead = compiled is not None and recorder is None
-    retry = False  # the step a run declined goes step by step
+    retry = False  # the step a run declined (or gave up) goes step by step
     carry = 0.0  # [s] of that declined attempt, counted in that step's time
     step = 0
-    steps = 0
     while step < spec.max_steps:
         if makespan is not None and spec.stop_when_arrived:
             break
-        if (ahead and not retry and compiled is not None and tracker.quiet
-                and compiled.unserved < compiled.GIVE_UP):  # fmt: skip
+        if ahead and not retry and compiled is not None and tracker.quiet:
             m_max = min(RUN_AHEAD_STEPS, spec.max_steps - step)
             if every:
                 m_max = min(m_max, every - step % every)  # a frame's step ends a run
